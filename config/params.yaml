@@ -1,0 +1,34 @@
+# Parameters of vo_node (ros2 run sginit_ros vo_node --ros-args --params-file params.yaml).
+# The same tree is read by `sginit run --config` and equals the code's defaults
+# (sginit_ros/config.py; a test keeps them in agreement).
+vo_node:
+  ros__parameters:
+    device: cpu              # cpu | cuda | cuda:N
+    replay_bag: ''           # a rosbag2 path: replay it instead of subscribing
+    replay_rate: 0.0         # 0 = as fast as possible, every frame; 1.0 = real time
+    record_out: ''           # a new MCAP bag to record the outputs to
+    input:
+      image_topic: /camera/image_raw
+      camera_info_topic: /camera/camera_info
+      compressed: false      # true: sensor_msgs/CompressedImage on image_topic
+      queue_size: 4          # frames waiting for the worker thread
+    frames:                  # REP 105
+      odom_frame: odom
+      camera_frame: ''       # empty: the images' header frame_id
+      base_frame: ''         # empty: publish the camera pose
+      base_from_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # T_base_cam: x y z qx qy qz qw
+      publish_tf: true
+    frontend:
+      image_height: 192      # working resolution (K is scaled with the resize)
+      image_width: 640
+      ba_downsample: 8       # BA grid = working resolution / 8
+      motion_threshold: 2.4  # mean flow in BA-grid pixels that makes a keyframe
+      warmup_keyframes: 8
+      window_keyframes: 12
+    init:
+      mode: default          # default | sginit
+      priors_path: ''        # priors checkpoint (sginit modes)
+    output:
+      path_max_length: 1024
+      trajectory_dir: trajectories
+      publish_depth: true

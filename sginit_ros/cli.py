@@ -1,0 +1,164 @@
+"""`sginit`: the batch tools. Each subcommand parses its flags here and calls
+into the library; errors in the user's input end as one line and exit code 2."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from sginit_ros import __version__
+from sginit_ros.config import ConfigError
+from sginit_ros.data.frame import DataError
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True,
+               disable=None)  # disabled automatically when stderr is not a terminal
+
+    def step(_i: int) -> None:
+        bar.update(1)
+
+    step.close = bar.close  # type: ignore[attr-defined]
+    return step
+
+
+def _size(text: str) -> tuple[int, int]:
+    from sginit_ros.geometry.camera import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+# ---------------------------------------------------------------------- synth
+def _add_synth(sub):
+    from sginit_ros.data.synth.presets import PRESETS
+
+    p = sub.add_parser("synth", help="render a synthetic drive in the KITTI odometry layout",
+                       description="Render a synthetic driving sequence with ground-truth poses, depth "
+                                   "(KITTI depth PNG) and moving-object masks, in the official KITTI "
+                                   "odometry layout (sequences/XX/image_2, calib.txt, times.txt, poses/XX.txt).",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", required=True, type=Path, help="dataset root to write")
+    p.add_argument("--preset", default="urban", choices=sorted(PRESETS),
+                   help="; ".join(f"{k}: {v.description}" for k, v in PRESETS.items()))
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=_size, default=(192, 640), help="HEIGHTxWIDTH")
+    p.add_argument("--fps", type=float, default=10.0)
+    p.add_argument("--sequence", default="00", help="KITTI sequence name")
+    p.add_argument("--supersample", type=int, default=2, help="anti-aliasing samples per pixel and axis")
+    p.add_argument("--noise", type=float, default=None, help="sensor noise sigma in grey levels (preset default)")
+    p.add_argument("--exposure-change", type=float, default=None,
+                   help="relative amplitude of exposure drift (preset default)")
+    p.add_argument("--workers", type=int, default=2, help="rendering processes")
+    p.add_argument("--force", action="store_true", help="overwrite an existing sequence")
+    p.set_defaults(func=_cmd_synth)
+
+
+def _cmd_synth(args) -> int:
+    from sginit_ros.data.kitti_writer import write_synthetic_kitti
+
+    if args.frames < 1:
+        raise DataError("--frames must be >= 1")
+    kwargs = dict(preset=args.preset, frames=args.frames, seed=args.seed, size=args.size, fps=args.fps,
+                  supersample=args.supersample, noise_sigma=args.noise, exposure_change=args.exposure_change)
+    bar = _progress(args.frames, f"synth {args.preset}")
+    try:
+        summary = write_synthetic_kitti(args.out, kwargs, sequence=args.sequence, force=args.force,
+                                        workers=args.workers, progress=bar)
+    finally:
+        bar.close()
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------- kitti2bag
+def _add_kitti2bag(sub):
+    p = sub.add_parser("kitti2bag", help="convert a KITTI odometry folder to a rosbag2",
+                       description="Write a rosbag2 (Jazzy, metadata version 9) with /camera/image_raw, "
+                                   "/camera/camera_info and, when poses exist, /ground_truth/odom.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--root", required=True, type=Path, help="KITTI root (official tree or flat image_l/ layout)")
+    p.add_argument("--sequence", default="00")
+    p.add_argument("--camera", default="2", help="camera index (official layout) or l/r (flat layout)")
+    p.add_argument("--out", required=True, type=Path, help="bag directory to create (must not exist)")
+    p.add_argument("--storage", default="mcap", choices=["mcap", "sqlite3"])
+    p.add_argument("--image-topic", default="/camera/image_raw")
+    p.add_argument("--camera-info-topic", default="/camera/camera_info")
+    p.add_argument("--gt-topic", default="/ground_truth/odom")
+    p.add_argument("--camera-frame", default="camera_optical_frame", help="frame_id of images and camera_info")
+    p.add_argument("--world-frame", default="world", help="frame_id of the ground-truth poses")
+    p.set_defaults(func=_cmd_kitti2bag)
+
+
+def _cmd_kitti2bag(args) -> int:
+    from sginit_ros.data.bag_writer import BagTopics, write_frames_to_bag
+    from sginit_ros.data.kitti import KittiOdometry
+
+    camera = int(args.camera) if args.camera.isdigit() else args.camera
+    source = KittiOdometry(args.root, args.sequence, camera)
+    topics = BagTopics(args.image_topic, args.camera_info_topic, args.gt_topic, args.camera_frame,
+                       args.world_frame)
+    bar = _progress(len(source), "kitti2bag")
+    try:
+        summary = write_frames_to_bag(source, args.out, args.storage, topics, progress=bar)
+    finally:
+        bar.close()
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------- demo
+def _add_demo(sub):
+    p = sub.add_parser("demo", help="the end-to-end demo on an embedded synthetic drive",
+                       description="Render a held-out synthetic drive that starts with a sharp turn, convert "
+                                   "it to a rosbag2, read it back, check the ground truth photometrically and "
+                                   "write previews. Needs no arguments.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("demo_output"),
+                   help="parent folder; each run writes a new timestamped folder inside it")
+    p.add_argument("--frames", type=int, default=60)
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args) -> int:
+    from sginit_ros.demo import run_demo
+
+    summary = run_demo(args.out, frames=args.frames, progress_factory=_progress)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sginit", description="SG-Init monocular visual odometry: batch tools (data, conversion, demo).")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    _add_synth(sub)
+    _add_kitti2bag(sub)
+    _add_demo(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (DataError, ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"sginit {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"sginit {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""The one typed configuration tree of the pipeline.
+
+CLI flags, YAML files and ROS parameters all map onto the same dotted names
+(``frontend.ba_downsample``). Defaults here equal ``config/params.yaml``; a
+test keeps the two in agreement.
+"""
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+NODE_NAME = "vo_node"
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, ill-typed or out of range."""
+
+
+@dataclass
+class InputConfig:
+    image_topic: str = "/camera/image_raw"
+    camera_info_topic: str = "/camera/camera_info"
+    compressed: bool = False  # subscribe to sensor_msgs/CompressedImage on image_topic
+    queue_size: int = 4  # frames waiting for the worker; live mode drops the oldest
+
+
+@dataclass
+class FramesConfig:
+    odom_frame: str = "odom"
+    camera_frame: str = ""  # empty: the frame_id of the incoming images
+    base_frame: str = ""  # empty: publish the camera pose; else the base pose
+    # T_base_cam as x y z qx qy qz qw, used only when base_frame is set.
+    base_from_camera: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    publish_tf: bool = True
+
+
+@dataclass
+class FrontendConfig:
+    image_height: int = 192  # working resolution; inputs are resized, K scaled with them
+    image_width: int = 640
+    ba_downsample: int = 8  # BA grid = working resolution / ba_downsample
+    motion_threshold: float = 2.4  # mean flow (BA-grid px) that makes a new keyframe
+    warmup_keyframes: int = 8
+    window_keyframes: int = 12
+
+
+@dataclass
+class InitConfig:
+    mode: str = "default"  # default | sginit (more arrive with the priors)
+    priors_path: str = ""  # checkpoint file for the priors (sginit modes)
+
+
+@dataclass
+class OutputConfig:
+    path_max_length: int = 1024  # poses kept in the published nav_msgs/Path
+    trajectory_dir: str = "trajectories"  # where ~/save_trajectory writes
+    publish_depth: bool = True
+
+
+@dataclass
+class SginitConfig:
+    device: str = "cpu"  # cpu | cuda | cuda:N
+    replay_bag: str = ""  # non-empty: the node replays this bag instead of subscribing
+    replay_rate: float = 0.0  # 0 = as fast as possible, every frame; 1.0 = real time
+    record_out: str = ""  # non-empty: write the outputs to this new MCAP bag
+    input: InputConfig = field(default_factory=InputConfig)
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+    def validate(self) -> "SginitConfig":
+        """Range checks that types alone cannot express."""
+        fe = self.frontend
+        if fe.image_height % fe.ba_downsample or fe.image_width % fe.ba_downsample:
+            raise ConfigError(
+                f"frontend.image_height/image_width ({fe.image_height}x{fe.image_width}) must be "
+                f"multiples of frontend.ba_downsample ({fe.ba_downsample})")
+        for name in ("image_height", "image_width", "ba_downsample", "warmup_keyframes", "window_keyframes"):
+            if getattr(fe, name) <= 0:
+                raise ConfigError(f"frontend.{name} must be positive, got {getattr(fe, name)}")
+        if self.replay_rate < 0:
+            raise ConfigError(f"replay_rate must be >= 0, got {self.replay_rate}")
+        if len(self.frames.base_from_camera) != 7:
+            raise ConfigError("frames.base_from_camera needs 7 numbers: x y z qx qy qz qw")
+        if self.input.queue_size < 1:
+            raise ConfigError(f"input.queue_size must be >= 1, got {self.input.queue_size}")
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ConfigError(f"device must be cpu, cuda or cuda:N, got {self.device!r}")
+        return self
+
+
+# --------------------------------------------------------------------------- flat view
+
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def flatten(cfg: Any, prefix: str = "") -> dict[str, Any]:
+    """Dotted-name view of a config tree: {'frontend.ba_downsample': 8, ...}."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        name = prefix + f.name
+        if dataclasses.is_dataclass(value):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = list(value) if isinstance(value, list) else value
+    return out
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Nested plain-dict view (what YAML files hold)."""
+    return dataclasses.asdict(cfg)
+
+
+def _coerce(name: str, value: Any, hint: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if origin is list:
+        (item,) = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{name}: expected a list, got {value!r}")
+        return [_coerce(f"{name}[{i}]", v, item) for i, v in enumerate(value)]
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{name}: expected true/false, got {value!r}")
+    if hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(f"{name}: expected an integer, got {value!r}")
+    if hint is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise ConfigError(f"{name}: expected a number, got {value!r}")
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{name}: expected a string, got {value!r}")
+    raise ConfigError(f"{name}: unsupported type {hint!r}")  # pragma: no cover
+
+
+def set_value(cfg: Any, dotted: str, value: Any) -> None:
+    """Set one dotted name, type-checked; unknown names are rejected."""
+    node = cfg
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        child = getattr(node, part, None)
+        if not dataclasses.is_dataclass(child):
+            raise ConfigError(f"unknown configuration key {dotted!r}")
+        node = child
+    hints = _field_types(type(node))
+    leaf = parts[-1]
+    if leaf not in hints or dataclasses.is_dataclass(getattr(node, leaf)):
+        raise ConfigError(f"unknown configuration key {dotted!r}")
+    setattr(node, leaf, _coerce(dotted, value, hints[leaf]))
+
+
+def _flatten_mapping(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten_mapping(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def _unwrap_ros_params(data: dict[str, Any]) -> dict[str, Any]:
+    """Accept the ROS params-file form `<node>: ros__parameters: {...}` or a bare tree."""
+    if len(data) == 1:
+        (key, inner), = data.items()
+        if isinstance(inner, dict) and "ros__parameters" in inner:
+            if key not in (NODE_NAME, f"/{NODE_NAME}", "/**"):
+                raise ConfigError(f"params file is for node {key!r}, expected {NODE_NAME!r} or '/**'")
+            return inner["ros__parameters"] or {}
+    return data
+
+
+def from_flat(values: dict[str, Any], base: SginitConfig | None = None) -> SginitConfig:
+    cfg = from_dict(to_dict(base)) if base is not None else SginitConfig()  # a copy
+    for name, value in values.items():
+        set_value(cfg, name, value)
+    return cfg.validate()
+
+
+def from_dict(data: dict[str, Any]) -> SginitConfig:
+    cfg = SginitConfig()
+    for name, value in _flatten_mapping(_unwrap_ros_params(data)).items():
+        set_value(cfg, name, value)
+    return cfg.validate()
+
+
+def load_yaml(path: str | Path) -> SginitConfig:
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping")
+    try:
+        return from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+
+
+def dump_yaml(cfg: SginitConfig, ros_params: bool = True) -> str:
+    """YAML text; with ros_params, in the form `--params-file` takes."""
+    import yaml
+
+    tree: dict[str, Any] = to_dict(cfg)
+    if ros_params:
+        tree = {NODE_NAME: {"ros__parameters": tree}}
+    return yaml.safe_dump(tree, sort_keys=False)

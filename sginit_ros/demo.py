@@ -1,0 +1,130 @@
+"""`sginit demo`: the most complete end-to-end path of the package, on an
+embedded held-out synthetic drive (no arguments, no downloads).
+
+render (KITTI layout) -> kitti2bag (rosbag2/MCAP) -> BagSource read-back
+checked against the folder -> photometric check of the ground truth -> previews.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sginit_ros.data.bag import BagSource
+from sginit_ros.data.bag_writer import write_frames_to_bag
+from sginit_ros.data.kitti import KittiOdometry
+from sginit_ros.data.kitti_writer import write_synthetic_kitti
+from sginit_ros.eval.photometric import perturbation, warp_error
+
+DEMO_PRESET = "turns"  # starts with a sharp turn at speed: the case SG-Init is for
+DEMO_SEED = 9001  # held out: no benchmark or training uses it
+
+
+def _new_run_dir(parent: Path) -> Path:
+    parent.mkdir(parents=True, exist_ok=True)
+    stem = time.strftime("%Y%m%d-%H%M%S")
+    run = parent / stem
+    k = 1
+    while run.exists():
+        run = parent / f"{stem}-{k}"
+        k += 1
+    run.mkdir()
+    return run
+
+
+def _check_round_trip(folder: KittiOdometry, bag: BagSource) -> dict:
+    n = 0
+    max_px = 0
+    max_k = 0.0
+    for a, b in zip(folder, bag):
+        if a.stamp_ns != b.stamp_ns:
+            raise AssertionError(f"stamp mismatch at frame {a.index}")
+        max_px = max(max_px, int(np.abs(a.image.astype(int) - b.image.astype(int)).max()))
+        max_k = max(max_k, float(np.abs(a.K - b.K).max()))
+        n += 1
+    gt_err = float(np.abs(folder.gt_poses - bag.gt_poses).max())
+    return {"frames": n, "max_pixel_difference": max_px, "max_K_difference": max_k,
+            "max_pose_difference": gt_err, "ok": n == len(folder) and max_px == 0 and max_k < 1e-9
+            and gt_err < 1e-9}
+
+
+def _photometric(folder: KittiOdometry, pairs: list[int]) -> dict:
+    true_err, bad_err = [], []
+    for i in pairs:
+        a, b = folder[i], folder[i + 1]
+        d_a, d_b = folder.depth(i), folder.depth(i + 1)
+        mov = folder.moving_mask(i)
+        P = folder.gt_poses
+        true_err.append(warp_error(a.image, d_a, b.image, d_b, a.K, P[i], P[i + 1], mov)["mean_abs_error"])
+        bad_err.append(warp_error(a.image, d_a, b.image, d_b, a.K, P[i], P[i + 1], mov,
+                                  T_error=perturbation(1.0))["mean_abs_error"])
+    return {"pairs": len(pairs), "gt_pose_error_grey": round(float(np.median(true_err)), 3),
+            "perturbed_1deg_error_grey": round(float(np.median(bad_err)), 3)}
+
+
+def _write_preview(folder: KittiOdometry, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = [0, len(folder) // 2, len(folder) - 1]
+    fig, axes = plt.subplots(len(idx) + 1, 2, figsize=(12, 2.2 * (len(idx) + 1)),
+                             gridspec_kw={"width_ratios": [1, 1]})
+    for row, i in enumerate(idx):
+        depth = folder.depth(i)
+        inv = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-3), 0.0)
+        axes[row, 0].imshow(folder[i].image)
+        axes[row, 0].set_title(f"frame {i}")
+        axes[row, 1].imshow(inv, cmap="magma")
+        axes[row, 1].set_title(f"ground-truth inverse depth, frame {i}")
+        for ax in axes[row]:
+            ax.axis("off")
+    xyz = folder.gt_poses[:, :3, 3]
+    ax = axes[-1, 0]
+    ax.plot(xyz[:, 0], xyz[:, 2], "-", lw=2)
+    ax.plot(xyz[0, 0], xyz[0, 2], "go", label="start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m] (forward)")
+    ax.set_title("ground-truth trajectory (top view)")
+    ax.legend()
+    axes[-1, 1].axis("off")
+    fig.tight_layout()
+    path = out / "preview.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
+    run = _new_run_dir(Path(parent))
+    t0 = time.perf_counter()
+    kwargs = dict(preset=DEMO_PRESET, frames=frames, seed=DEMO_SEED, size=(192, 640))
+    bar = progress_factory(frames, "render") if progress_factory else None
+    synth = write_synthetic_kitti(run / "kitti", kwargs, progress=bar)
+    if bar:
+        bar.close()
+    t_render = time.perf_counter() - t0
+
+    folder = KittiOdometry(run / "kitti", "00", 2)
+    bar = progress_factory(frames, "kitti2bag") if progress_factory else None
+    bag_summary = write_frames_to_bag(folder, run / "drive_bag", "mcap", progress=bar)
+    if bar:
+        bar.close()
+    with BagSource(run / "drive_bag") as bag:
+        round_trip = _check_round_trip(folder, bag)
+    photometric = _photometric(folder, list(range(0, frames - 1, max(1, frames // 6))))
+    preview = _write_preview(folder, run)
+    return {
+        "output": str(run),
+        "drive": {"preset": DEMO_PRESET, "seed": DEMO_SEED, "frames": frames,
+                  "path_length_m": synth["path_length_m"], "render_fps": round(frames / t_render, 2)},
+        "bag": bag_summary,
+        "bag_round_trip": round_trip,
+        "ground_truth_photometric_check": photometric,
+        "preview_png": str(preview),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "note": "the VO engine is not in this build yet; this demo covers data, conversion and ground truth",
+    }

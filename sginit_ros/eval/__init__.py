@@ -1,0 +1,1 @@
+"""Evaluation: trajectory error (evo), depth metrics, photometric checks, plots."""

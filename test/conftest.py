@@ -1,0 +1,61 @@
+"""Shared fixtures. Every test run gets its own ROS_DOMAIN_ID (held by a file
+lock for the whole run) and localhost-only discovery, so parallel runs on one
+machine never cross-talk. Subprocesses inherit the environment."""
+from __future__ import annotations
+
+import fcntl
+import os
+import random
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+_DOMAIN_LOCK = None
+
+
+def _claim_domain_id() -> int:
+    global _DOMAIN_LOCK
+    ids = list(range(1, 101))
+    random.Random(os.getpid()).shuffle(ids)
+    for domain in ids:
+        f = open(f"/tmp/sginit_ros_test_domain_{domain}.lock", "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _DOMAIN_LOCK = f  # held until the interpreter exits
+        return domain
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
+
+
+def pytest_configure(config):
+    os.environ["ROS_DOMAIN_ID"] = str(_claim_domain_id())
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+
+
+def pytest_report_header(config):
+    return f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} (localhost-only discovery)"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"shared data not found at {SHARED_DATA}")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def kitti_seq_a(shared_data) -> Path:
+    return shared_data / "kitti_seq_a"
+
+
+@pytest.fixture(scope="session")
+def venv_bin() -> Path:
+    """Folder of the console scripts of the interpreter running the tests."""
+    return Path(sys.executable).parent

@@ -1,0 +1,66 @@
+"""`sginit synth` and `sginit kitti2bag` as users run them."""
+import json
+import subprocess
+
+import pytest
+
+
+def _run(venv_bin, *args, timeout=300):
+    return subprocess.run([str(venv_bin / "sginit"), *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def synth_dir(tmp_path_factory, venv_bin):
+    out = tmp_path_factory.mktemp("cli") / "kitti"
+    res = _run(venv_bin, "synth", "--out", str(out), "--preset", "dynamic", "--frames", "4", "--seed", "5",
+               "--size", "96x320", "--workers", "2")
+    assert res.returncode == 0, res.stderr
+    return out, json.loads(res.stdout)
+
+
+def test_synth_prints_what_it_wrote(synth_dir):
+    out, summary = synth_dir
+    assert summary["frames"] == 4 and summary["preset"] == "dynamic" and summary["size"] == [96, 320]
+    seq = out / "sequences" / "00"
+    assert len(list((seq / "image_2").glob("*.png"))) == 4
+    assert len(list((seq / "depth_2").glob("*.png"))) == 4
+    assert len(list((seq / "mask_2").glob("*.png"))) == 4
+    assert (out / "poses" / "00.txt").read_text().count("\n") == 4
+    assert (seq / "calib.txt").read_text().startswith("P0: ")
+    assert any(str(seq / "image_2") == w for w in summary["written"])
+
+
+def test_synth_refuses_to_overwrite(synth_dir, venv_bin):
+    out, _ = synth_dir
+    res = _run(venv_bin, "synth", "--out", str(out), "--frames", "2", "--size", "96x320")
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0 and "--force" in res.stderr
+
+
+def test_synth_bad_size(venv_bin, tmp_path):
+    res = _run(venv_bin, "synth", "--out", str(tmp_path), "--size", "big")
+    assert res.returncode == 2 and "HEIGHTxWIDTH" in res.stderr
+
+
+def test_kitti2bag_and_refusal(synth_dir, venv_bin, tmp_path):
+    out, _ = synth_dir
+    bag = tmp_path / "bag"
+    res = _run(venv_bin, "kitti2bag", "--root", str(out), "--out", str(bag), "--storage", "sqlite3")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert summary["messages"]["/camera/image_raw"] == 4 and summary["storage"] == "sqlite3"
+    assert list(bag.glob("*.db3"))
+    again = _run(venv_bin, "kitti2bag", "--root", str(out), "--out", str(bag))
+    assert again.returncode == 2 and "already exists" in again.stderr
+
+
+def test_kitti2bag_missing_calib(venv_bin, tmp_path):
+    (tmp_path / "image_l").mkdir()
+    import numpy as np
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "image_l" / "000000.png"), np.zeros((8, 8), np.uint8))
+    res = _run(venv_bin, "kitti2bag", "--root", str(tmp_path), "--out", str(tmp_path / "bag"))
+    assert res.returncode == 2
+    assert "missing calibration file" in res.stderr and "calib.txt" in res.stderr
+    assert not (tmp_path / "bag").exists()

@@ -1,0 +1,63 @@
+import pytest
+import yaml
+
+from sginit_ros import config as cfg
+from test.conftest import REPO
+
+
+def test_defaults_equal_params_yaml():
+    text = (REPO / "config" / "params.yaml").read_text()
+    data = yaml.safe_load(text)
+    assert cfg.to_dict(cfg.SginitConfig()) == data["vo_node"]["ros__parameters"]
+    assert cfg.load_yaml(REPO / "config" / "params.yaml") == cfg.SginitConfig()
+
+
+def test_dump_and_load_round_trip(tmp_path):
+    c = cfg.from_flat({"frontend.ba_downsample": 4, "input.image_topic": "/cam"})
+    path = tmp_path / "c.yaml"
+    path.write_text(cfg.dump_yaml(c))
+    assert cfg.load_yaml(path) == c
+    path.write_text(cfg.dump_yaml(c, ros_params=False))
+    assert cfg.load_yaml(path) == c
+
+
+def test_unknown_key_rejected():
+    with pytest.raises(cfg.ConfigError, match="unknown configuration key 'frontend.nope'"):
+        cfg.from_flat({"frontend.nope": 1})
+    with pytest.raises(cfg.ConfigError, match="unknown"):
+        cfg.from_dict({"frontend": {"image_height": {"x": 1}}})
+
+
+@pytest.mark.parametrize("key,value", [("frontend.image_height", "192"), ("input.compressed", 1),
+                                       ("replay_rate", "fast"), ("frames.base_from_camera", 3.0),
+                                       ("frontend.ba_downsample", 2.5)])
+def test_ill_typed_values_rejected(key, value):
+    with pytest.raises(cfg.ConfigError, match=key.replace(".", r"\.")):
+        cfg.from_flat({key: value})
+
+
+def test_int_accepted_for_float():
+    assert cfg.from_flat({"replay_rate": 1}).replay_rate == 1.0
+
+
+def test_range_checks():
+    with pytest.raises(cfg.ConfigError, match="multiples"):
+        cfg.from_flat({"frontend.image_height": 190})
+    with pytest.raises(cfg.ConfigError, match="replay_rate"):
+        cfg.from_flat({"replay_rate": -1.0})
+    with pytest.raises(cfg.ConfigError, match="device"):
+        cfg.from_flat({"device": "tpu"})
+
+
+def test_params_file_for_other_node_rejected(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text("other_node:\n  ros__parameters:\n    device: cpu\n")
+    with pytest.raises(cfg.ConfigError, match="other_node"):
+        cfg.load_yaml(p)
+
+
+def test_bad_yaml_names_file(tmp_path):
+    p = tmp_path / "broken.yaml"
+    p.write_text("vo_node: [unclosed\n")
+    with pytest.raises(cfg.ConfigError, match="broken.yaml"):
+        cfg.load_yaml(p)
