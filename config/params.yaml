@@ -23,8 +23,19 @@ vo_node:
       image_width: 640
       ba_downsample: 8       # BA grid = working resolution / 8
       motion_threshold: 2.4  # mean flow in BA-grid pixels that makes a keyframe
+      max_keyframe_gap: 4    # a moving camera gets a keyframe at least every 4 frames
       warmup_keyframes: 8
-      window_keyframes: 12
+      window_keyframes: 12   # keyframes optimised together; older ones are frozen
+      edge_radius: 2         # a new keyframe connects to this many previous ones
+      init_edge_radius: 3    # warm-up graph: all pairs |i - j| <= 3
+      init_iterations: 8     # update rounds of the warm-up
+      update_iterations: 3   # update rounds per new keyframe
+      ba_iterations: 2       # Gauss-Newton iterations per round
+      flow_preset: medium    # DIS preset of the update operator
+      motion_filter_preset: ultrafast
+      fb_sigma: 0.5          # forward-backward consistency scale (px)
+      photo_sigma: 12.0      # photometric error scale (grey levels)
+      min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
     init:
       mode: default          # default | sginit
       priors_path: ''        # priors checkpoint (sginit modes)

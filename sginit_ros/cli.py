@@ -113,6 +113,70 @@ def _cmd_kitti2bag(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------- run
+def _add_run(sub):
+    p = sub.add_parser("run", help="run the visual odometry on a KITTI folder or a rosbag2",
+                       description="Run the VO over every frame; writes trajectory_tum.txt, trajectory_kitti.txt "
+                                   "(every frame), config.yaml, keyframes.npz, trajectory.png, timing.json and, "
+                                   "with ground truth, metrics.json.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--input", required=True, type=Path, help="KITTI root, rosbag2 directory or .mcap file")
+    p.add_argument("--sequence", default="00")
+    p.add_argument("--camera", default="2", help="KITTI camera index, or l/r for the flat layout")
+    p.add_argument("--image-topic", default=None, help="image topic of a bag with several")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--init", default=None, choices=["default", "default_cv", "sginit"],
+                   help="initialisation mode (config init.mode)")
+    p.add_argument("--priors", default=None, help="priors checkpoint (sginit modes)")
+    p.add_argument("--size", type=_size, default=None, help="working HEIGHTxWIDTH (config frontend.image_*)")
+    p.add_argument("--config", type=Path, default=None, help="YAML configuration (params.yaml form or bare tree)")
+    p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args) -> int:
+    from sginit_ros.config import SginitConfig, from_flat, load_yaml
+    from sginit_ros.pipeline import open_source, run_pipeline
+
+    cfg = load_yaml(args.config) if args.config else SginitConfig()
+    overrides = {}
+    if args.init:
+        overrides["init.mode"] = args.init
+    if args.priors:
+        overrides["init.priors_path"] = args.priors
+    if args.size:
+        overrides["frontend.image_height"], overrides["frontend.image_width"] = args.size
+    cfg = from_flat(overrides, base=cfg)
+    source = open_source(args.input, args.sequence, args.camera, args.image_topic)
+    bar = _progress(len(source), "sginit run")
+    try:
+        summary = run_pipeline(source, args.out, cfg, force=args.force, progress=bar)
+    finally:
+        bar.close()
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------- eval
+def _add_eval(sub):
+    p = sub.add_parser("eval", help="trajectory error of an estimate against ground truth (evo)",
+                       description="Print JSON: ate (scale-only alignment, the paper's ATE), ate_sim3 (Sim(3) "
+                                   "Umeyama, ATE-dagger), ate_se3, rpe_10m; RMSE in metres.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--gt", required=True, type=Path)
+    p.add_argument("--est", required=True, type=Path)
+    p.add_argument("--format", default="kitti", choices=["kitti", "tum"])
+    p.add_argument("--max-diff", type=float, default=0.01, help="TUM stamp association tolerance, seconds")
+    p.set_defaults(func=_cmd_eval)
+
+
+def _cmd_eval(args) -> int:
+    from sginit_ros.eval.trajectory_metrics import evaluate_files
+
+    print(json.dumps(evaluate_files(args.gt, args.est, args.format, args.max_diff), indent=2))
+    return 0
+
+
 # ---------------------------------------------------------------------- demo
 def _add_demo(sub):
     p = sub.add_parser("demo", help="the end-to-end demo on an embedded synthetic drive",
@@ -137,12 +201,14 @@ def _cmd_demo(args) -> int:
 # ---------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="sginit", description="SG-Init monocular visual odometry: batch tools (data, conversion, demo).")
+        prog="sginit", description="SG-Init monocular visual odometry: batch tools (data, conversion, VO runs, evaluation, demo).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _add_synth(sub)
     _add_kitti2bag(sub)
+    _add_run(sub)
+    _add_eval(sub)
     _add_demo(sub)
     return parser
 

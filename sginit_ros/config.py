@@ -43,8 +43,19 @@ class FrontendConfig:
     image_width: int = 640
     ba_downsample: int = 8  # BA grid = working resolution / ba_downsample
     motion_threshold: float = 2.4  # mean flow (BA-grid px) that makes a new keyframe
+    max_keyframe_gap: int = 4  # frames after which a moving camera gets a keyframe anyway
     warmup_keyframes: int = 8
-    window_keyframes: int = 12
+    window_keyframes: int = 12  # keyframes optimised together; older ones are frozen
+    edge_radius: int = 2  # new keyframes connect to this many previous ones, both directions
+    init_edge_radius: int = 3  # warm-up graph: all pairs |i - j| <= this
+    init_iterations: int = 8  # update-operator rounds of the warm-up
+    update_iterations: int = 3  # update-operator rounds per new keyframe
+    ba_iterations: int = 2  # Gauss-Newton iterations per round
+    flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
+    motion_filter_preset: str = "ultrafast"
+    fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels
+    photo_sigma: float = 12.0  # photometric error scale, grey levels
+    min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
 
 
 @dataclass
@@ -79,9 +90,15 @@ class SginitConfig:
             raise ConfigError(
                 f"frontend.image_height/image_width ({fe.image_height}x{fe.image_width}) must be "
                 f"multiples of frontend.ba_downsample ({fe.ba_downsample})")
-        for name in ("image_height", "image_width", "ba_downsample", "warmup_keyframes", "window_keyframes"):
+        for name in ("image_height", "image_width", "ba_downsample", "warmup_keyframes", "window_keyframes",
+                     "edge_radius", "init_edge_radius"):
             if getattr(fe, name) <= 0:
                 raise ConfigError(f"frontend.{name} must be positive, got {getattr(fe, name)}")
+        for name in ("flow_preset", "motion_filter_preset"):
+            if getattr(fe, name) not in ("ultrafast", "fast", "medium"):
+                raise ConfigError(f"frontend.{name} must be ultrafast, fast or medium, got {getattr(fe, name)!r}")
+        if fe.window_keyframes < fe.warmup_keyframes:
+            raise ConfigError("frontend.window_keyframes must be >= frontend.warmup_keyframes")
         if self.replay_rate < 0:
             raise ConfigError(f"replay_rate must be >= 0, got {self.replay_rate}")
         if len(self.frames.base_from_camera) != 7:

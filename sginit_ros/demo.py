@@ -2,7 +2,8 @@
 embedded held-out synthetic drive (no arguments, no downloads).
 
 render (KITTI layout) -> kitti2bag (rosbag2/MCAP) -> BagSource read-back
-checked against the folder -> photometric check of the ground truth -> previews.
+checked against the folder -> photometric check of the ground truth -> previews
+-> the VO (default initialisation) on the bag, with trajectory files, plot and ATE.
 """
 from __future__ import annotations
 
@@ -98,6 +99,18 @@ def _write_preview(folder: KittiOdometry, out: Path) -> Path:
     return path
 
 
+def _run_vo(run: Path, progress_factory, frames: int) -> dict:
+    from sginit_ros.config import SginitConfig
+    from sginit_ros.pipeline import run_pipeline
+
+    bar = progress_factory(frames, "vo (default init)") if progress_factory else None
+    with BagSource(run / "drive_bag") as bag:
+        summary = run_pipeline(bag, run / "vo_default", SginitConfig(), progress=bar)
+    if bar:
+        bar.close()
+    return summary
+
+
 def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
     run = _new_run_dir(Path(parent))
     t0 = time.perf_counter()
@@ -117,6 +130,7 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
         round_trip = _check_round_trip(folder, bag)
     photometric = _photometric(folder, list(range(0, frames - 1, max(1, frames // 6))))
     preview = _write_preview(folder, run)
+    vo = _run_vo(run, progress_factory, frames)
     return {
         "output": str(run),
         "drive": {"preset": DEMO_PRESET, "seed": DEMO_SEED, "frames": frames,
@@ -125,6 +139,7 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
         "bag_round_trip": round_trip,
         "ground_truth_photometric_check": photometric,
         "preview_png": str(preview),
+        "vo_default_init": vo,
         "seconds": round(time.perf_counter() - t0, 1),
-        "note": "the VO engine is not in this build yet; this demo covers data, conversion and ground truth",
+        "note": "default (DROID-style) initialisation only: the priors and SG-Init are not in this build yet",
     }

@@ -64,3 +64,31 @@ def test_kitti2bag_missing_calib(venv_bin, tmp_path):
     assert res.returncode == 2
     assert "missing calibration file" in res.stderr and "calib.txt" in res.stderr
     assert not (tmp_path / "bag").exists()
+
+
+def test_eval_prints_evo_figures(venv_bin, shared_data):
+    d = shared_data / "evo_traj"
+    res = _run(venv_bin, "eval", "--gt", str(d / "KITTI_00_gt.txt"), "--est", str(d / "KITTI_00_ORB.txt"))
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert abs(out["ate_se3"] - 1.3034) < 1e-4 and {"ate", "ate_sim3", "rpe_10m"} <= set(out)
+    bad = _run(venv_bin, "eval", "--gt", str(d / "KITTI_00_gt.txt"), "--est", str(d / "SOURCE.txt"))
+    assert bad.returncode == 2 and "SOURCE.txt" in bad.stderr
+
+
+def test_run_on_a_bag_writes_every_output(synth_dir, venv_bin, tmp_path):
+    out, _ = synth_dir
+    bag = tmp_path / "bag"
+    assert _run(venv_bin, "kitti2bag", "--root", str(out), "--out", str(bag)).returncode == 0
+    res = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "run"), "--size", "96x320")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert summary["frames"] == 4 and "metrics" in summary
+    for name in ("trajectory_tum.txt", "trajectory_kitti.txt", "config.yaml", "keyframes.npz", "trajectory.png",
+                 "metrics.json", "timing.json"):
+        assert (tmp_path / "run" / name).is_file(), name
+    assert (tmp_path / "run" / "trajectory_kitti.txt").read_text().count("\n") == 4  # a pose for every frame
+    again = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "run"), "--size", "96x320")
+    assert again.returncode == 2 and "--force" in again.stderr
+    sginit = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "r2"), "--init", "sginit")
+    assert sginit.returncode == 2 and "priors" in sginit.stderr

@@ -1,0 +1,1 @@
+"""The VO engine: dense bundle adjustment, update operators, keyframe frontend, facade."""

@@ -1,0 +1,208 @@
+"""Dense bundle adjustment (paper Eq. 3).
+
+Variables: keyframe poses G_k (world->camera) and per-pixel inverse depths d_k
+on the BA grid. Residuals: for every edge (i, j), the 2-channel difference
+between the target coordinates p*_ij (from the update operator) and the
+projection of frame i's pixels into frame j, weighted per pixel and channel.
+Optionally a prior residual alpha * (d - d_prior) on inverse depth.
+
+Gauss-Newton / Levenberg-Marquardt; the depths form a block-diagonal system,
+eliminated by a Schur complement, so the solve is a dense 6M x 6M system over
+the M free poses. Poses marked fixed set the gauge.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from sginit_ros.geometry.lie import se3_exp
+from sginit_ros.geometry.projective import pixel_grid, project_edges
+
+MIN_DISP, MAX_DISP = 1e-3, 1e3
+BACKTRACK = (1.0, 0.5, 0.25)  # step lengths tried before a step is rejected
+
+
+@dataclass
+class BAParams:
+    iterations: int = 2
+    lm: float = 1e-4  # relative damping of the pose system
+    ep: float = 0.1  # absolute damping of the pose system
+    depth_damping: float = 1e-3  # keeps unobserved depths where they are
+    prior_weight: float = 0.0  # alpha of the inverse-depth prior residual
+    motion_only: bool = False
+
+
+@dataclass
+class BAReport:
+    cost_before: float
+    cost_after: float
+    iterations: int
+    rejected_steps: int = 0
+    skipped: bool = False
+    notes: list[str] = field(default_factory=list)
+
+
+def _cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha) -> float:
+    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid)
+    w = weights * proj.valid[..., None]
+    r = targets - proj.coords
+    cost = (w * r * r).sum()
+    if prior is not None and alpha > 0:
+        ok = torch.isfinite(prior) & (prior > 0)
+        cost = cost + alpha * ((disps - prior)[ok] ** 2).sum()
+    return float(cost)
+
+
+def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor, ii: torch.Tensor,
+             jj: torch.Tensor, targets: torch.Tensor, weights: torch.Tensor, fixed: torch.Tensor,
+             params: BAParams = BAParams(), prior: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor,
+                                                                                     BAReport]:
+    """Refine poses (N,4,4) and disps (N,h,w); returns new tensors and a report.
+
+    targets, weights: (E, h, w, 2); ii, jj: (E,) keyframe indices; fixed: (N,) bool.
+    Never returns NaN: a degenerate or diverging step is rejected and reported.
+    """
+    poses = poses.clone()
+    disps = disps.clone()
+    N, h, w = disps.shape
+    n = h * w
+    dt = poses.dtype
+    grid = pixel_grid(h, w, dt, poses.device)
+    targets = targets.to(dt)
+    weights = torch.nan_to_num(weights.to(dt), nan=0.0, posinf=0.0).clamp(min=0)
+    bad = ~torch.isfinite(targets)
+    if bad.any():  # a broken target gets no say instead of poisoning the whole system
+        weights = torch.where(bad, torch.zeros_like(weights), weights)
+        targets = torch.nan_to_num(targets, nan=0.0, posinf=0.0, neginf=0.0)
+    alpha = params.prior_weight if prior is not None else 0.0
+    prior_ok = None
+    if alpha > 0:
+        prior = prior.to(dt)
+        prior_ok = torch.isfinite(prior) & (prior > 0)
+    var = torch.full((N,), -1, dtype=torch.long)
+    free = (~fixed).nonzero().flatten()
+    var[free] = torch.arange(len(free))
+    M = len(free)
+    report = BAReport(cost_before=_cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha),
+                      cost_after=float("nan"), iterations=0)
+    if not torch.isfinite(torch.tensor(report.cost_before)):
+        report.skipped = True
+        report.cost_after = report.cost_before
+        report.notes.append("non-finite cost at start; BA skipped")
+        return poses, disps, report
+    lm = params.lm
+    cost = report.cost_before
+    for _ in range(params.iterations):
+        step = _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid, var, M, params, lm,
+                                  prior, prior_ok, alpha)
+        if step is None:
+            report.notes.append("singular system; step skipped")
+            report.rejected_steps += 1
+            lm *= 10
+            continue
+        dxi, dd = step
+        # Gauss-Newton overshoots far from the optimum: backtrack before giving up.
+        for scale in BACKTRACK:
+            new_poses = poses.clone()
+            if M:
+                new_poses[free] = se3_exp(scale * dxi.reshape(M, 6)) @ poses[free]
+            new_disps = (disps + scale * dd.reshape(N, h, w)).clamp(MIN_DISP, MAX_DISP) if dd is not None else disps
+            new_cost = _cost(new_poses, new_disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha)
+            if new_cost == new_cost and new_cost <= cost:
+                break
+        report.iterations += 1
+        if not (new_cost == new_cost) or new_cost > cost:  # NaN, or no descent at any step length
+            report.rejected_steps += 1
+            lm *= 10
+            continue
+        poses, disps, cost = new_poses, new_disps, new_cost
+    report.cost_after = cost
+    return poses, disps, report
+
+
+def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid, var, M, params: BAParams, lm,
+                       prior, prior_ok, alpha):
+    N, h, w = disps.shape
+    n = h * w
+    E = len(ii)
+    dt = poses.dtype
+    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid, jacobians=True)
+    W = (weights * proj.valid[..., None]).reshape(E, n, 2)
+    r = (targets - proj.coords).reshape(E, n, 2)
+    r = torch.where(W > 0, r, torch.zeros_like(r))
+    Ji = proj.J_i.reshape(E, n, 2, 6)
+    Jj = proj.J_j.reshape(E, n, 2, 6)
+    Jd = proj.J_d.reshape(E, n, 2)
+
+    WJi, WJj = W[..., None] * Ji, W[..., None] * Jj
+    # Pose blocks and gradients per edge.
+    Hii = torch.einsum("enck,encl->ekl", WJi, Ji)
+    Hij = torch.einsum("enck,encl->ekl", WJi, Jj)
+    Hjj = torch.einsum("enck,encl->ekl", WJj, Jj)
+    gi = torch.einsum("enck,enc->ek", WJi, r)
+    gj = torch.einsum("enck,enc->ek", WJj, r)
+
+    H = torch.zeros(M, 6, M, 6, dtype=dt)
+    g = torch.zeros(M, 6, dtype=dt)
+    vi, vj = var[ii], var[jj]
+    for e in range(E):
+        a, b = int(vi[e]), int(vj[e])
+        if a >= 0:
+            H[a, :, a, :] += Hii[e]
+            g[a] += gi[e]
+        if b >= 0:
+            H[b, :, b, :] += Hjj[e]
+            g[b] += gj[e]
+        if a >= 0 and b >= 0:
+            H[a, :, b, :] += Hij[e]
+            H[b, :, a, :] += Hij[e].T
+    H = H.reshape(6 * M, 6 * M)
+    g = g.reshape(6 * M)
+
+    if params.motion_only:
+        dxi = _solve(H, g, lm, params.ep)
+        return (dxi, None) if dxi is not None else None
+
+    # Depth (block-diagonal) terms and pose-depth coupling.
+    C = torch.zeros(N, n, dtype=dt).index_add_(0, ii, (W * Jd * Jd).sum(-1))
+    bz = torch.zeros(N, n, dtype=dt).index_add_(0, ii, (W * Jd * r).sum(-1))
+    C = C * (1 + lm) + params.depth_damping
+    if alpha > 0:
+        ok = prior_ok.reshape(N, n).to(dt)
+        C += alpha * ok
+        bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
+    Ei = torch.einsum("enck,enc->enk", WJi, Jd)
+    Ej = torch.einsum("enck,enc->enk", WJj, Jd)
+    Ecols = torch.zeros(N, n, M, 6, dtype=dt)
+    for e in range(E):
+        k, a, b = int(ii[e]), int(vi[e]), int(vj[e])
+        if a >= 0:
+            Ecols[k, :, a] += Ei[e]
+        if b >= 0:
+            Ecols[k, :, b] += Ej[e]
+    Ecols = Ecols.reshape(N, n, 6 * M)
+    Cinv = 1.0 / C
+    if M:
+        S = H - torch.einsum("knm,kn,knl->ml", Ecols, Cinv, Ecols)
+        rhs = g - torch.einsum("knm,kn->m", Ecols, Cinv * bz)
+        dxi = _solve(S, rhs, lm, params.ep)
+        if dxi is None:
+            return None
+        dd = Cinv * (bz - Ecols @ dxi)
+    else:
+        dxi = torch.zeros(0, dtype=dt)
+        dd = Cinv * bz
+    return dxi, dd
+
+
+def _solve(A: torch.Tensor, b: torch.Tensor, lm: float, ep: float) -> torch.Tensor | None:
+    if A.numel() == 0:
+        return torch.zeros(0, dtype=A.dtype)
+    A = 0.5 * (A + A.T)
+    A = A + torch.diag(ep + lm * torch.diagonal(A).clamp(min=0))
+    L, info = torch.linalg.cholesky_ex(A)
+    if int(info) != 0:
+        return None
+    x = torch.cholesky_solve(b[:, None], L)[:, 0]
+    return x if bool(torch.isfinite(x).all()) else None

@@ -1,0 +1,133 @@
+"""The classical, weight-free update operator: OpenCV DIS optical flow between
+two keyframes, initialised with the flow the current estimate induces (the
+paper's initial flow guess), reduced to the BA grid, with confidence from
+forward-backward consistency and photometric error, zero out of view.
+
+An `UpdateOperator` returns, for each edge (i, j), target coordinates in
+frame j on the BA grid and per-channel weights. A learned operator plugs in
+with the same interface.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+           "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+
+
+class UpdateOperator(Protocol):
+    def targets(self, images: dict[int, np.ndarray], edges: list[tuple[int, int]],
+                induced: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """induced: (E, h, w, 2) BA-grid flow of the current estimate per edge.
+        Returns targets (E, h, w, 2) (BA-grid coordinates in frame j) and weights (E, h, w, 2)."""
+
+    def forget(self, keyframe_id: int) -> None:
+        """Drop what is cached for a keyframe that left the graph."""
+
+
+@dataclass
+class DisParams:
+    preset: str = "medium"
+    fb_sigma: float = 0.5  # full-resolution pixels; outliers must be weighted hard (lessons)
+    photo_sigma: float = 12.0  # grey levels
+    recompute_threshold: float = 0.25  # BA-grid pixels of change in the induced flow
+
+
+def make_dis(preset: str) -> cv2.DISOpticalFlow:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown DIS preset {preset!r}: {', '.join(PRESETS)}")
+    return cv2.DISOpticalFlow_create(PRESETS[preset])
+
+
+def upsample_flow(flow_ba: np.ndarray, scale: int, size: tuple[int, int]) -> np.ndarray:
+    """BA-grid flow (h, w, 2) -> full-resolution flow; cv2.resize shares our pixel-centre convention."""
+    return cv2.resize(np.ascontiguousarray(flow_ba * scale, dtype=np.float32), (size[1], size[0]),
+                      interpolation=cv2.INTER_LINEAR)
+
+
+class DisFlowOperator:
+    def __init__(self, downsample: int, params: DisParams | None = None):
+        self.s = int(downsample)
+        self.p = params or DisParams()
+        self.dis = make_dis(self.p.preset)
+        self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._grid: dict[tuple[int, int], np.ndarray] = {}
+        self.flow_calls = 0
+
+    def forget(self, keyframe_id: int) -> None:
+        for key in [k for k in self._cache if keyframe_id in k]:
+            del self._cache[key]
+
+    def _full_grid(self, size):
+        if size not in self._grid:
+            v, u = np.mgrid[0:size[0], 0:size[1]].astype(np.float32)
+            self._grid[size] = np.stack([u, v], -1)
+        return self._grid[size]
+
+    def targets(self, images, edges, induced):
+        E = len(edges)
+        h, w = induced.shape[1:3]
+        targets = np.zeros((E, h, w, 2), np.float32)
+        weights = np.zeros((E, h, w, 2), np.float32)
+        todo = []
+        for e, key in enumerate(edges):
+            cached = self._cache.get(key)
+            if cached is not None and np.abs(cached[0] - induced[e]).mean() < self.p.recompute_threshold:
+                targets[e], weights[e] = cached[1], cached[2]
+            else:
+                todo.append(e)
+        index = {key: e for e, key in enumerate(edges)}
+        done = set()
+        for e in todo:
+            if e in done:
+                continue
+            i, j = edges[e]
+            back = index.get((j, i))
+            init_b = induced[back] if back is not None else -induced[e]
+            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], induced[e], init_b)
+            self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
+            targets[e], weights[e] = t_f, w_f
+            done.add(e)
+            if back is not None:
+                self._cache[(j, i)] = (induced[back].copy(), t_b, w_b)
+                targets[back], weights[back] = t_b, w_b
+                done.add(back)
+        return targets, weights
+
+    def _pair(self, img_i, img_j, induced_ij, induced_ji):
+        size = img_i.shape[:2]
+        f = self.dis.calc(img_i, img_j, upsample_flow(induced_ij, self.s, size))
+        b = self.dis.calc(img_j, img_i, upsample_flow(induced_ji, self.s, size))
+        self.flow_calls += 2
+        return self._reduce(img_i, img_j, f, b), self._reduce(img_j, img_i, b, f)
+
+    def _reduce(self, img_a, img_b, f_ab, f_ba):
+        """Confidence of flow a->b and its reduction to the BA grid."""
+        size = img_a.shape[:2]
+        grid = self._full_grid(size)
+        xy = grid + f_ab
+        mx, my = xy[..., 0], xy[..., 1]
+        back = cv2.remap(f_ba, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(1e4, 1e4))
+        fb = np.linalg.norm(f_ab + back, axis=-1)
+        warped = cv2.remap(img_b, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        photo = np.abs(warped.astype(np.float32) - img_a.astype(np.float32))
+        inside = (mx >= 0) & (mx <= size[1] - 1) & (my >= 0) & (my <= size[0] - 1)
+        conf = np.exp(-(fb / self.p.fb_sigma) ** 2) * np.exp(-(photo / self.p.photo_sigma) ** 2) * inside
+        return pool_to_grid(xy, conf.astype(np.float32), self.s)
+
+
+def pool_to_grid(xy_full: np.ndarray, conf: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Full-resolution target coordinates and confidence -> BA-grid targets (in BA-grid
+    pixels) and per-channel weights: confidence-weighted means over each s x s block."""
+    size = conf.shape
+    hb, wb = size[0] // s, size[1] // s
+    coords_ba = (xy_full - (s - 1) / 2.0) / s  # pixel-centre convention of the s-fold downsampling
+    wsum = cv2.resize(conf, (wb, hb), interpolation=cv2.INTER_AREA)
+    num = cv2.resize(coords_ba * conf[..., None], (wb, hb), interpolation=cv2.INTER_AREA)
+    mean_coords = cv2.resize(coords_ba, (wb, hb), interpolation=cv2.INTER_AREA)
+    target = np.where(wsum[..., None] > 1e-6, num / np.maximum(wsum, 1e-6)[..., None], mean_coords)
+    return target.astype(np.float32), np.repeat(wsum[..., None], 2, axis=-1)

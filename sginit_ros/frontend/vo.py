@@ -1,0 +1,301 @@
+"""`VisualOdometry`: the facade every driver (batch CLI, ROS node, bag replay) uses.
+
+track(frame) -> TrackResult for every frame; finish() -> Trajectory; reset().
+Inside: motion filter -> keyframe? -> warm-up initialisation or a sliding-window
+round of (update operator -> dense BA). Non-keyframes get a motion-only pose
+relative to their keyframe, and are interpolated between the refined keyframes
+in the final trajectory. No ROS imports.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import cv2
+import numpy as np
+import torch
+
+from sginit_ros.config import FrontendConfig
+from sginit_ros.data.frame import Frame, resize_frame
+from sginit_ros.frontend.dba import BAParams, dense_ba
+from sginit_ros.frontend.dis_operator import DisFlowOperator, DisParams, make_dis, pool_to_grid
+from sginit_ros.frontend.initializers import DefaultInit, Initializer
+from sginit_ros.geometry.camera import scale_intrinsics
+from sginit_ros.geometry.lie import se3_interpolate, se3_inv
+from sginit_ros.geometry.projective import pixel_grid, project_edges
+
+
+class Status(str, Enum):
+    INITIALIZING = "initializing"
+    TRACKING = "tracking"
+    LOST = "lost"
+
+
+@dataclass
+class TrackResult:
+    index: int
+    stamp_ns: int
+    T_world_cam: np.ndarray  # 4x4, the current estimate for this frame
+    is_keyframe: bool
+    status: Status
+    inv_depth: np.ndarray | None = None  # BA-grid inverse depth of a new keyframe
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Trajectory:
+    stamps_ns: np.ndarray  # (N,)
+    T_world_cam: np.ndarray  # (N, 4, 4)
+    is_keyframe: np.ndarray  # (N,) bool
+    indices: np.ndarray  # (N,) frame indices
+
+
+@dataclass
+class Keyframe:
+    id: int
+    frame_index: int
+    stamp_ns: int
+    image: np.ndarray | None  # grey working-resolution image (dropped when retired)
+    G: torch.Tensor  # world->camera (map frame of its session)
+    disp: torch.Tensor  # (h, w) BA-grid inverse depth
+    session: int
+
+
+@dataclass
+class _FrameRecord:
+    index: int
+    stamp_ns: int
+    keyframe_id: int  # its own id for keyframes, else the reference keyframe
+    is_keyframe: bool
+    T_kf_cam: np.ndarray  # pose relative to the reference keyframe (identity for keyframes)
+
+
+class VisualOdometry:
+    def __init__(self, cfg: FrontendConfig | None = None, initializer: Initializer | None = None,
+                 operator=None):
+        self.cfg = cfg or FrontendConfig()
+        self.initializer = initializer or DefaultInit()
+        self.size = (self.cfg.image_height, self.cfg.image_width)
+        self.s = self.cfg.ba_downsample
+        self.grid_hw = (self.size[0] // self.s, self.size[1] // self.s)
+        self._operator_arg = operator
+        self.ba_params = BAParams(iterations=self.cfg.ba_iterations)
+        self.motion_dis = make_dis(self.cfg.motion_filter_preset)
+        self.reset()
+
+    # ------------------------------------------------------------------ public
+    def reset(self) -> None:
+        """Forget everything (a new recording or camera)."""
+        self.operator = self._operator_arg or DisFlowOperator(
+            self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma))
+        self.keyframes: dict[int, Keyframe] = {}
+        self.active: list[int] = []
+        self.edges: list[tuple[int, int]] = []
+        self.records: list[_FrameRecord] = []
+        self.session_anchor: dict[int, np.ndarray] = {0: np.eye(4)}  # T_world_map per session
+        self.session = 0
+        self.initialized = False
+        self.K_full = None
+        self.K_ba = None
+        self._next_id = 0
+        self.lost_count = 0
+        self._last_pose = np.eye(4)
+        self._mf_flow, self._mf_count = None, 0
+        self._just_lost = False
+
+    def track(self, frame: Frame) -> TrackResult:
+        frame = resize_frame(frame, self.size)
+        K = frame.K
+        notes: list[str] = []
+        if self.K_full is not None and not np.allclose(K, self.K_full, rtol=1e-3, atol=1e-3):
+            notes.append("intrinsics changed: new map session")
+            self._new_session()
+        if self.K_full is None or notes:
+            self.K_full = K
+            Kb = scale_intrinsics(K, self.size, self.grid_hw)
+            self.K_ba = torch.tensor([Kb[0, 0], Kb[1, 1], Kb[0, 2], Kb[1, 2]], dtype=torch.float64)
+        image = frame.image if frame.image.ndim == 2 else cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
+        image = np.ascontiguousarray(image)
+
+        if not self.active:
+            kf = self._add_keyframe(frame, image)
+            return self._result(frame, kf, notes)
+        last = self.keyframes[self.active[-1]]
+        # DIS from zero saturates at large motion (lessons): start from the flow to the
+        # previous frame, extrapolated at constant velocity, so the motion filter keeps up.
+        init = None
+        if self._mf_flow is not None:
+            n = self._mf_count
+            init = np.ascontiguousarray(self._mf_flow * ((n + 1) / n), dtype=np.float32)
+        flow = self.motion_dis.calc(last.image, image, init)
+        self._mf_flow, self._mf_count = flow, self._mf_count + 1
+        motion = float(np.linalg.norm(flow, axis=-1).mean()) / self.s
+        # A flow that no longer explains the image means the motion outgrew what DIS can
+        # measure from here: that frame needs a keyframe too.
+        lost_flow = self._flow_residual(last.image, image, flow) > 0.75 * self.cfg.photo_sigma
+        # DIS also under-reads large motion in plain images; a moving camera gets a keyframe
+        # at least every max_keyframe_gap frames (a static one never does).
+        overdue = (self._mf_count >= self.cfg.max_keyframe_gap
+                   and motion > 0.25 * self.cfg.motion_threshold)
+        if motion < self.cfg.motion_threshold and not lost_flow and not overdue:
+            T_kf_cam = self._motion_only(last, image, flow) if self.initialized else np.eye(4)
+            self.records.append(_FrameRecord(frame.index, frame.stamp_ns, last.id, False, T_kf_cam))
+            pose = self._world_pose(last) @ T_kf_cam
+            self._last_pose = pose
+            status = Status.TRACKING if self.initialized else Status.INITIALIZING
+            return TrackResult(frame.index, frame.stamp_ns, pose, False, status, notes=notes)
+        kf = self._add_keyframe(frame, image)
+        if not self.initialized and len(self.active) >= self.cfg.warmup_keyframes:
+            self._initialize()
+        elif self.initialized:
+            self._extend(kf)
+        return self._result(frame, kf, notes)
+
+    def finish(self) -> Trajectory:
+        """Every frame's pose: keyframes refined, non-keyframes interpolated between them."""
+        kf_records = [r for r in self.records if r.is_keyframe]
+        kf_stamp = {r.keyframe_id: r.stamp_ns for r in kf_records}
+        poses = []
+        for n, r in enumerate(self.records):
+            ref = self.keyframes[r.keyframe_id]
+            T = self._world_pose(ref)
+            if not r.is_keyframe:
+                nxt = next((q for q in self.records[n + 1:] if q.is_keyframe), None)
+                nkf = self.keyframes[nxt.keyframe_id] if nxt is not None else None
+                if nkf is not None and nkf.session == ref.session and kf_stamp[nkf.id] > kf_stamp[ref.id]:
+                    a = (r.stamp_ns - kf_stamp[ref.id]) / (kf_stamp[nkf.id] - kf_stamp[ref.id])
+                    T0 = torch.from_numpy(T)
+                    T1 = torch.from_numpy(self._world_pose(nkf))
+                    T = se3_interpolate(T0, T1, float(a)).numpy()
+                else:
+                    T = T @ r.T_kf_cam
+            poses.append(T)
+        return Trajectory(np.array([r.stamp_ns for r in self.records], dtype=np.int64),
+                          np.stack(poses) if poses else np.zeros((0, 4, 4)),
+                          np.array([r.is_keyframe for r in self.records], dtype=bool),
+                          np.array([r.index for r in self.records], dtype=np.int64))
+
+    def keyframe_depths(self) -> dict[int, np.ndarray]:
+        """Frame index -> BA-grid inverse depth of every keyframe (float32)."""
+        out = {}
+        for kf in self.keyframes.values():
+            out[kf.frame_index] = kf.disp.numpy().astype(np.float32)
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _world_pose(self, kf: Keyframe) -> np.ndarray:
+        return self.session_anchor[kf.session] @ se3_inv(kf.G).numpy()
+
+    def _result(self, frame, kf: Keyframe, notes) -> TrackResult:
+        pose = self._world_pose(kf)
+        self._last_pose = pose
+        status = Status.TRACKING if self.initialized else Status.INITIALIZING
+        if self._just_lost:
+            status = Status.LOST
+            notes.append("tracking lost: re-initialising a new map session at the last pose")
+            self._just_lost = False
+        return TrackResult(frame.index, frame.stamp_ns, pose, True, status, kf.disp.numpy().astype(np.float32),
+                           notes)
+
+    def _add_keyframe(self, frame: Frame, image: np.ndarray) -> Keyframe:
+        history = [self.keyframes[i] for i in self.active]
+        G, disp = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
+        kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session)
+        self._next_id += 1
+        self.keyframes[kf.id] = kf
+        self.active.append(kf.id)
+        self.records.append(_FrameRecord(frame.index, frame.stamp_ns, kf.id, True, np.eye(4)))
+        self._mf_flow, self._mf_count = None, 0  # the motion filter restarts from the new keyframe
+        return kf
+
+    def _new_session(self) -> None:
+        """Start a new map anchored at the last pose (after loss or a camera change)."""
+        for kid in self.active:
+            self.operator.forget(kid)
+            self.keyframes[kid].image = None
+        self.session += 1
+        self.session_anchor[self.session] = self._last_pose.copy()
+        self.active, self.edges = [], []
+        self.initialized = False
+
+    def _optimize(self, rounds: int, fixed_ids: set[int]) -> float:
+        """Rounds of (update operator -> dense BA) over the active window; returns the
+        share of confident BA-grid pixels on the newest keyframe's edges."""
+        ids = self.active
+        pos = {k: n for n, k in enumerate(ids)}
+        edges = [(i, j) for i, j in self.edges if i in pos and j in pos]
+        if not edges:
+            return 0.0
+        ii = torch.tensor([pos[i] for i, _ in edges])
+        jj = torch.tensor([pos[j] for _, j in edges])
+        fixed = torch.tensor([k in fixed_ids for k in ids])
+        G = torch.stack([self.keyframes[k].G for k in ids])
+        disp = torch.stack([self.keyframes[k].disp for k in ids])
+        images = {k: self.keyframes[k].image for k in ids}
+        grid = pixel_grid(*self.grid_hw)
+        newest = ids[-1]
+        valid_share = 0.0
+        for _ in range(rounds):
+            proj = project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid)
+            induced = (proj.coords - grid).numpy().astype(np.float32)
+            targets, weights = self.operator.targets(images, edges, induced)
+            tw = torch.from_numpy(weights).double()
+            G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed,
+                                  self.ba_params)
+            new_edges = [n for n, (i, j) in enumerate(edges) if newest in (i, j)]
+            if new_edges:
+                valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
+        for n, k in enumerate(ids):
+            self.keyframes[k].G = G[n]
+            self.keyframes[k].disp = disp[n]
+        return valid_share
+
+    def _initialize(self) -> None:
+        r = self.cfg.init_edge_radius
+        ids = self.active
+        self.edges = [(a, b) for n, a in enumerate(ids) for m, b in enumerate(ids) if a != b and abs(n - m) <= r]
+        self._optimize(self.cfg.init_iterations, fixed_ids={ids[0]})
+        self.initialized = True
+
+    def _extend(self, kf: Keyframe) -> None:
+        ids = self.active
+        for k in range(1, self.cfg.edge_radius + 1):
+            if len(ids) > k:
+                other = ids[-1 - k]
+                self.edges += [(kf.id, other), (other, kf.id)]
+        while len(self.active) > self.cfg.window_keyframes:
+            old = self.active.pop(0)
+            self.keyframes[old].image = None  # bounded memory: retired keyframes keep pose and depth only
+            self.operator.forget(old)
+        self.edges = [(i, j) for i, j in self.edges if i in self.active and j in self.active]
+        # The two oldest poses stay fixed: they set the gauge and carry the scale forward.
+        share = self._optimize(self.cfg.update_iterations, fixed_ids=set(self.active[:2]))
+        if share < self.cfg.min_valid_fraction:
+            self.lost_count += 1
+            self._just_lost = True
+            self._new_session()
+
+    def _flow_residual(self, ref: np.ndarray, image: np.ndarray, flow: np.ndarray) -> float:
+        """Median photometric error of `image` warped back to `ref` by `flow` (grey levels)."""
+        v, u = np.mgrid[0:self.size[0], 0:self.size[1]].astype(np.float32)
+        warped = cv2.remap(image, u + flow[..., 0], v + flow[..., 1], cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        return float(np.median(np.abs(warped.astype(np.float32) - ref.astype(np.float32))))
+
+    def _motion_only(self, kf: Keyframe, image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+        """Pose of a non-keyframe from the motion-filter flow against its keyframe."""
+        v, u = np.mgrid[0:self.size[0], 0:self.size[1]].astype(np.float32)
+        xy = np.stack([u, v], -1) + flow
+        warped = cv2.remap(image, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        photo = np.abs(warped.astype(np.float32) - kf.image.astype(np.float32))
+        inside = (xy[..., 0] >= 0) & (xy[..., 0] <= self.size[1] - 1) & (xy[..., 1] >= 0) & \
+                 (xy[..., 1] <= self.size[0] - 1)
+        conf = (np.exp(-(photo / self.cfg.photo_sigma) ** 2) * inside).astype(np.float32)
+        target, weight = pool_to_grid(xy, conf, self.s)
+        G = torch.stack([kf.G, kf.G.clone()])
+        disp = torch.stack([kf.disp, kf.disp])
+        tw = torch.from_numpy(weight).double()[None]
+        G, _, _ = dense_ba(G, disp, self.K_ba, torch.tensor([0]), torch.tensor([1]),
+                           torch.from_numpy(target).double()[None], tw, torch.tensor([True, False]),
+                           BAParams(iterations=4, motion_only=True))
+        return (kf.G @ se3_inv(G[1])).numpy()

@@ -1,0 +1,134 @@
+"""`sginit run`: a recording in, trajectory files, depth, plots and metrics out.
+
+A readable list of steps, KISS-ICP style: open the source, run the VO over
+every frame, write results, evaluate against ground truth when it exists.
+"""
+from __future__ import annotations
+
+import json
+import resource
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sginit_ros.config import SginitConfig, dump_yaml
+from sginit_ros.data.frame import DataError
+from sginit_ros.data.trajectory_io import write_kitti_poses, write_tum
+
+
+def open_source(path: str | Path, sequence: str = "00", camera: str | int = 2, image_topic: str | None = None):
+    """KITTI folder or rosbag2 (directory or bare .mcap), chosen from what the path holds."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"input {path} does not exist")
+    if path.is_file() or (path / "metadata.yaml").is_file():
+        from sginit_ros.data.bag import BagSource
+
+        return BagSource(path, image_topic=image_topic)
+    from sginit_ros.data.kitti import KittiOdometry
+
+    if (path / "image_l").is_dir() and str(camera) == "2":
+        camera = "l"
+    return KittiOdometry(path, sequence, int(camera) if str(camera).isdigit() else camera)
+
+
+def prepare_output(out: Path, force: bool) -> None:
+    if out.exists() and any(out.iterdir()):
+        if not force:
+            raise DataError(f"output folder {out} is not empty; pass --force to overwrite it")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def run_vo(source, cfg: SginitConfig, progress=None):
+    from sginit_ros.frontend.vo import VisualOdometry
+
+    if cfg.init.mode not in ("default", "default_cv"):
+        raise DataError(f"init mode {cfg.init.mode!r} needs the priors, which are not in this build "
+                        "(available: default, default_cv)")
+    from sginit_ros.frontend.initializers import DefaultInit
+
+    vo = VisualOdometry(cfg.frontend, DefaultInit(constant_velocity=cfg.init.mode == "default_cv"))
+    frame_ms = []
+    statuses = {}
+    for frame in source:
+        t = time.perf_counter()
+        result = vo.track(frame)
+        frame_ms.append(1000 * (time.perf_counter() - t))
+        statuses[result.status.value] = statuses.get(result.status.value, 0) + 1
+        if progress:
+            progress(frame.index)
+    t = time.perf_counter()
+    trajectory = vo.finish()
+    finish_ms = 1000 * (time.perf_counter() - t)
+    timing = {
+        "frames": len(frame_ms),
+        "fps": len(frame_ms) / max(1e-9, sum(frame_ms) / 1000),
+        "median_frame_ms": float(np.median(frame_ms)) if frame_ms else 0.0,
+        "p95_frame_ms": float(np.percentile(frame_ms, 95)) if frame_ms else 0.0,
+        "finish_ms": finish_ms,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "frame_ms": [round(v, 2) for v in frame_ms],
+    }
+    return vo, trajectory, timing, statuses
+
+
+def plot_trajectory(path: Path, est: np.ndarray, gt: np.ndarray | None, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    xyz = est[:, :3, 3]
+    if gt is not None:
+        from evo.core.trajectory import PosePath3D
+
+        e = PosePath3D(poses_se3=list(est))
+        try:
+            e.align(PosePath3D(poses_se3=list(gt)), correct_scale=True)
+            xyz = e.positions_xyz
+            label = "estimate (Sim(3)-aligned)"
+        except Exception:  # noqa: BLE001 - degenerate alignment: plot unaligned
+            label = "estimate (not aligned)"
+        ax.plot(gt[:, 0, 3], gt[:, 2, 3], "k-", lw=2, label="ground truth")
+    else:
+        label = "estimate"
+    ax.plot(xyz[:, 0], xyz[:, 2], "-", color="tab:orange", lw=1.5, label=label)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, progress=None) -> dict:
+    out = Path(out)
+    prepare_output(out, force)
+    (out / "config.yaml").write_text(dump_yaml(cfg))
+    vo, traj, timing, statuses = run_vo(source, cfg, progress)
+    stamps_s = traj.stamps_ns.astype(np.float64) * 1e-9
+    write_tum(out / "trajectory_tum.txt", stamps_s, traj.T_world_cam)
+    write_kitti_poses(out / "trajectory_kitti.txt", traj.T_world_cam)
+    depths = vo.keyframe_depths()
+    np.savez_compressed(out / "keyframes.npz", frame_index=np.array(sorted(depths), dtype=np.int64),
+                        inv_depth=np.stack([depths[k] for k in sorted(depths)]) if depths else np.zeros((0, 1, 1)))
+    (out / "timing.json").write_text(json.dumps(timing, indent=2))
+    gt = getattr(source, "gt_poses", None)
+    summary = {"output": str(out), "frames": timing["frames"], "keyframes": int(traj.is_keyframe.sum()),
+               "fps": round(timing["fps"], 2), "peak_rss_mb": round(timing["peak_rss_mb"], 1),
+               "status_counts": statuses, "lost_events": vo.lost_count}
+    if gt is not None and len(gt) == len(traj.T_world_cam):
+        from sginit_ros.eval.trajectory_metrics import trajectory_errors
+
+        metrics = trajectory_errors(gt, traj.T_world_cam)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        summary["metrics"] = {k: metrics[k] for k in ("ate", "ate_sim3", "ate_se3", "rpe_10m", "path_length_m")}
+    plot_trajectory(out / "trajectory.png", traj.T_world_cam, gt if gt is not None and len(gt) == len(traj.T_world_cam)
+                    else None, f"sginit run ({cfg.init.mode})")
+    return summary

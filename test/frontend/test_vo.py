@@ -1,0 +1,76 @@
+"""The VO facade on rendered drives and on awkward input."""
+import numpy as np
+import pytest
+
+from sginit_ros.config import FrontendConfig
+from sginit_ros.data.frame import Frame
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.eval.trajectory_metrics import trajectory_errors
+from sginit_ros.frontend.vo import Status, VisualOdometry
+
+SMALL = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2)
+
+
+@pytest.fixture(scope="module")
+def urban():
+    return SyntheticSource("urban", frames=40, seed=101, size=(96, 320))
+
+
+def test_short_urban_run_within_bound(urban):
+    vo = VisualOdometry(SMALL)
+    results = [vo.track(f) for f in urban]
+    assert len(results) == len(urban) and results[-1].status == Status.TRACKING
+    traj = vo.finish()
+    assert traj.T_world_cam.shape == (len(urban), 4, 4) and np.isfinite(traj.T_world_cam).all()
+    assert traj.is_keyframe.sum() >= SMALL.warmup_keyframes
+    err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
+    # Stated bound for this short default-init run at 96x320: ATE-dagger under 25% of the
+    # path (measured 16% in this build; a camera that never moves scores ~30%). The
+    # engine's accuracy targets (issue 4) are measured by bench/, not here.
+    assert err["ate_sim3"] < 0.25 * err["path_length_m"], err
+    frozen = trajectory_errors(urban.gt_poses, np.tile(np.eye(4), (len(urban), 1, 1)) + 1e-9 *
+                               np.random.default_rng(0).standard_normal((len(urban), 4, 4)))
+    assert err["ate_sim3"] < 0.7 * frozen["ate_sim3"]
+
+
+def test_static_camera_makes_no_keyframes_and_stays_put(urban):
+    vo = VisualOdometry(SMALL)
+    f = urban[0]
+    for k in range(6):
+        r = vo.track(Frame(f.image, f.stamp_ns + k * 100_000_000, f.K, k))
+        assert np.isfinite(r.T_world_cam).all()
+    traj = vo.finish()
+    assert traj.is_keyframe.sum() == 1
+    assert np.abs(traj.T_world_cam[:, :3, 3]).max() < 1e-6
+
+
+def test_black_frame_and_size_change_do_not_crash(urban):
+    vo = VisualOdometry(SMALL)
+    frames = list(urban)[:20]
+    for k, f in enumerate(frames):
+        if k == 12:
+            f = Frame(np.zeros_like(f.image), f.stamp_ns, f.K, f.index)
+        if k >= 15:  # the camera now delivers twice the size: resized, K scaled, same camera
+            big = np.repeat(np.repeat(f.image, 2, 0), 2, 1)
+            K = f.K.copy()
+            K[:2] *= 2
+            K[:2, 2] += 0.5
+            f = Frame(big, f.stamp_ns, K, f.index)
+        r = vo.track(f)
+        assert np.isfinite(r.T_world_cam).all()
+    traj = vo.finish()
+    assert len(traj.T_world_cam) == 20 and np.isfinite(traj.T_world_cam).all()
+    steps = np.linalg.norm(np.diff(traj.T_world_cam[:, :3, 3], axis=0), axis=1)
+    assert steps.max() < 20 * np.median(steps[steps > 0]) + 1e-9  # no jump from the bad frames
+
+
+def test_intrinsics_change_starts_a_new_session(urban):
+    vo = VisualOdometry(SMALL)
+    for f in list(urban)[:10]:
+        vo.track(f)
+    f = urban[10]
+    K = f.K.copy()
+    K[0, 0] *= 1.5
+    r = vo.track(Frame(f.image, f.stamp_ns, K, f.index))
+    assert any("intrinsics changed" in n for n in r.notes)
+    assert np.isfinite(vo.finish().T_world_cam).all()
