@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from sginit_ros import __version__
@@ -12,17 +13,16 @@ from sginit_ros.config import ConfigError
 from sginit_ros.data.frame import DataError
 
 
+@contextmanager
 def _progress(total: int, desc: str):
+    """A progress bar on stderr (only on a terminal); yields a per-frame callback."""
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True,
-               disable=None)  # disabled automatically when stderr is not a terminal
-
-    def step(_i: int) -> None:
-        bar.update(1)
-
-    step.close = bar.close  # type: ignore[attr-defined]
-    return step
+    bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True, disable=None)
+    try:
+        yield lambda _i: bar.update(1)
+    finally:
+        bar.close()
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -67,12 +67,9 @@ def _cmd_synth(args) -> int:
         raise DataError("--frames must be >= 1")
     kwargs = dict(preset=args.preset, frames=args.frames, seed=args.seed, size=args.size, fps=args.fps,
                   supersample=args.supersample, noise_sigma=args.noise, exposure_change=args.exposure_change)
-    bar = _progress(args.frames, f"synth {args.preset}")
-    try:
+    with _progress(args.frames, f"synth {args.preset}") as step:
         summary = write_synthetic_kitti(args.out, kwargs, sequence=args.sequence, force=args.force,
-                                        workers=args.workers, progress=bar)
-    finally:
-        bar.close()
+                                        workers=args.workers, progress=step)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -104,11 +101,8 @@ def _cmd_kitti2bag(args) -> int:
     source = KittiOdometry(args.root, args.sequence, camera)
     topics = BagTopics(args.image_topic, args.camera_info_topic, args.gt_topic, args.camera_frame,
                        args.world_frame)
-    bar = _progress(len(source), "kitti2bag")
-    try:
-        summary = write_frames_to_bag(source, args.out, args.storage, topics, progress=bar)
-    finally:
-        bar.close()
+    with _progress(len(source), "kitti2bag") as step:
+        summary = write_frames_to_bag(source, args.out, args.storage, topics, progress=step)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -148,11 +142,8 @@ def _cmd_run(args) -> int:
         overrides["frontend.image_height"], overrides["frontend.image_width"] = args.size
     cfg = from_flat(overrides, base=cfg)
     source = open_source(args.input, args.sequence, args.camera, args.image_topic)
-    bar = _progress(len(source), "sginit run")
-    try:
-        summary = run_pipeline(source, args.out, cfg, force=args.force, progress=bar)
-    finally:
-        bar.close()
+    with _progress(len(source), "sginit run") as step:
+        summary = run_pipeline(source, args.out, cfg, force=args.force, progress=step)
     print(json.dumps(summary, indent=2))
     return 0
 

@@ -8,6 +8,7 @@ checked against the folder -> photometric check of the ground truth -> previews
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,11 @@ from sginit_ros.eval.photometric import perturbation, warp_error
 
 DEMO_PRESET = "turns"  # starts with a sharp turn at speed: the case SG-Init is for
 DEMO_SEED = 9001  # held out: no benchmark or training uses it
+
+
+@contextmanager
+def _no_progress(_total, _desc):
+    yield None
 
 
 def _new_run_dir(parent: Path) -> Path:
@@ -103,29 +109,23 @@ def _run_vo(run: Path, progress_factory, frames: int) -> dict:
     from sginit_ros.config import SginitConfig
     from sginit_ros.pipeline import run_pipeline
 
-    bar = progress_factory(frames, "vo (default init)") if progress_factory else None
-    with BagSource(run / "drive_bag") as bag:
-        summary = run_pipeline(bag, run / "vo_default", SginitConfig(), progress=bar)
-    if bar:
-        bar.close()
-    return summary
+    with progress_factory(frames, "vo (default init)") as step, BagSource(run / "drive_bag") as bag:
+        return run_pipeline(bag, run / "vo_default", SginitConfig(), progress=step)
 
 
 def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
+    """progress_factory(total, desc) is a context manager yielding a per-frame callback."""
+    progress_factory = progress_factory or _no_progress
     run = _new_run_dir(Path(parent))
     t0 = time.perf_counter()
     kwargs = dict(preset=DEMO_PRESET, frames=frames, seed=DEMO_SEED, size=(192, 640))
-    bar = progress_factory(frames, "render") if progress_factory else None
-    synth = write_synthetic_kitti(run / "kitti", kwargs, progress=bar)
-    if bar:
-        bar.close()
+    with progress_factory(frames, "render") as step:
+        synth = write_synthetic_kitti(run / "kitti", kwargs, progress=step)
     t_render = time.perf_counter() - t0
 
     folder = KittiOdometry(run / "kitti", "00", 2)
-    bar = progress_factory(frames, "kitti2bag") if progress_factory else None
-    bag_summary = write_frames_to_bag(folder, run / "drive_bag", "mcap", progress=bar)
-    if bar:
-        bar.close()
+    with progress_factory(frames, "kitti2bag") as step:
+        bag_summary = write_frames_to_bag(folder, run / "drive_bag", "mcap", progress=step)
     with BagSource(run / "drive_bag") as bag:
         round_trip = _check_round_trip(folder, bag)
     photometric = _photometric(folder, list(range(0, frames - 1, max(1, frames // 6))))

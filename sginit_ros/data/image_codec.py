@@ -59,6 +59,11 @@ def decode_compressed(fmt: str, data) -> np.ndarray:
     img = cv2.imdecode(_as_bytes(data), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DataError(f"compressed image ({fmt}) could not be decoded")
+    return opencv_to_uint8_rgb(img)
+
+
+def opencv_to_uint8_rgb(img: np.ndarray) -> np.ndarray:
+    """An image as OpenCV decodes it (BGR/BGRA, 8 or 16 bit) -> uint8 mono or RGB."""
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     if img.ndim == 3:

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from sginit_ros.data.frame import DataError, Frame
+from sginit_ros.data.image_codec import opencv_to_uint8_rgb
 from sginit_ros.data.trajectory_io import read_kitti_poses
 
 FLAT_IMAGE_DIRS = {"l": ("image_l", 0), "r": ("image_r", 1)}
@@ -106,11 +107,7 @@ class KittiOdometry:
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if raw is None:
             raise DataError(f"cannot read image {path}")
-        if raw.dtype == np.uint16:
-            raw = (raw >> 8).astype(np.uint8)
-        if raw.ndim == 3:
-            raw = cv2.cvtColor(raw, cv2.COLOR_BGRA2RGB if raw.shape[2] == 4 else cv2.COLOR_BGR2RGB)
-        return Frame(raw, int(self.stamps_ns[i]), self.K.copy(), i)
+        return Frame(opencv_to_uint8_rgb(raw), int(self.stamps_ns[i]), self.K.copy(), i)
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))

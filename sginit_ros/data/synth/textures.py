@@ -50,35 +50,27 @@ def value_noise3(x: np.ndarray, y: np.ndarray, z: np.ndarray, seed: int) -> np.n
     return p0 + (plane(1) - p0) * tz
 
 
-def fbm2(x: np.ndarray, y: np.ndarray, freq: float, octaves: int, seed: int,
-         footprint: np.ndarray | None = None) -> np.ndarray:
-    """Fractal noise, zero mean, roughly in [-0.5, 0.5]. `footprint`: metres per pixel."""
-    total = np.zeros(np.shape(x), dtype=np.float32)
-    amp = 0.5
-    norm = 0.0
-    for o in range(octaves):
-        f = freq * (2.0 ** o)
-        n = value_noise2(x * f, y * f, seed + 101 * o) - 0.5
-        if footprint is not None:
-            n = n * np.clip(1.5 - 2.0 * f * footprint, 0.0, 1.0)
-        total += amp * n
-        norm += amp
-        amp *= 0.55
-    return total / norm
-
-
-def fbm3(x, y, z, freq: float, octaves: int, seed: int, footprint=None) -> np.ndarray:
-    total = np.zeros(np.shape(x), dtype=np.float32)
+def _fbm(noise, coords, freq: float, octaves: int, seed: int, seed_step: int, footprint) -> np.ndarray:
+    """Sum of octaves of `noise(*coords_scaled, seed)`, zero mean, roughly in [-0.5, 0.5]."""
+    total = np.zeros(np.shape(coords[0]), dtype=np.float32)
     amp, norm = 0.5, 0.0
     for o in range(octaves):
         f = freq * (2.0 ** o)
-        n = value_noise3(x * f, y * f, z * f, seed + 131 * o) - 0.5
-        if footprint is not None:
+        n = noise(*(c * f for c in coords), seed + seed_step * o) - 0.5
+        if footprint is not None:  # fade octaves finer than the pixel footprint (metres per pixel)
             n = n * np.clip(1.5 - 2.0 * f * footprint, 0.0, 1.0)
         total += amp * n
         norm += amp
         amp *= 0.55
     return total / norm
+
+
+def fbm2(x, y, freq: float, octaves: int, seed: int, footprint=None) -> np.ndarray:
+    return _fbm(value_noise2, (x, y), freq, octaves, seed, 101, footprint)
+
+
+def fbm3(x, y, z, freq: float, octaves: int, seed: int, footprint=None) -> np.ndarray:
+    return _fbm(value_noise3, (x, y, z), freq, octaves, seed, 131, footprint)
 
 
 def band(value: np.ndarray, center: float, half_width: float, soft: np.ndarray | float) -> np.ndarray:
