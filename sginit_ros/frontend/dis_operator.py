@@ -10,6 +10,7 @@ with the same interface.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Protocol
 
 import cv2
@@ -55,18 +56,11 @@ class DisFlowOperator:
         self.p = params or DisParams()
         self.dis = make_dis(self.p.preset)
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        self._grid: dict[tuple[int, int], np.ndarray] = {}
         self.flow_calls = 0
 
     def forget(self, keyframe_id: int) -> None:
         for key in [k for k in self._cache if keyframe_id in k]:
             del self._cache[key]
-
-    def _full_grid(self, size):
-        if size not in self._grid:
-            v, u = np.mgrid[0:size[0], 0:size[1]].astype(np.float32)
-            self._grid[size] = np.stack([u, v], -1)
-        return self._grid[size]
 
     def targets(self, images, edges, induced):
         E = len(edges)
@@ -107,17 +101,30 @@ class DisFlowOperator:
 
     def _reduce(self, img_a, img_b, f_ab, f_ba):
         """Confidence of flow a->b and its reduction to the BA grid."""
-        size = img_a.shape[:2]
-        grid = self._full_grid(size)
-        xy = grid + f_ab
-        mx, my = xy[..., 0], xy[..., 1]
-        back = cv2.remap(f_ba, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(1e4, 1e4))
+        xy, photo, inside = photometric_check(img_a, img_b, f_ab)
+        back = cv2.remap(f_ba, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=(1e4, 1e4))
         fb = np.linalg.norm(f_ab + back, axis=-1)
-        warped = cv2.remap(img_b, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        photo = np.abs(warped.astype(np.float32) - img_a.astype(np.float32))
-        inside = (mx >= 0) & (mx <= size[1] - 1) & (my >= 0) & (my <= size[0] - 1)
         conf = np.exp(-(fb / self.p.fb_sigma) ** 2) * np.exp(-(photo / self.p.photo_sigma) ** 2) * inside
         return pool_to_grid(xy, conf.astype(np.float32), self.s)
+
+
+@lru_cache(maxsize=4)
+def full_grid(h: int, w: int) -> np.ndarray:
+    """(h, w, 2) float32 pixel coordinates (u, v); cached, callers must not modify it."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    return np.stack([u, v], -1)
+
+
+def photometric_check(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray):
+    """Where flow a->b lands (xy), |I_a - I_b(xy)| and whether xy lies inside image b."""
+    h, w = img_a.shape[:2]
+    xy = full_grid(h, w) + flow_ab
+    mx, my = xy[..., 0], xy[..., 1]
+    warped = cv2.remap(img_b, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    photo = np.abs(warped.astype(np.float32) - img_a.astype(np.float32))
+    inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
+    return xy, photo, inside
 
 
 def pool_to_grid(xy_full: np.ndarray, conf: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,8 @@ import torch
 from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame, resize_frame
 from sginit_ros.frontend.dba import BAParams, dense_ba
-from sginit_ros.frontend.dis_operator import DisFlowOperator, DisParams, make_dis, pool_to_grid
+from sginit_ros.frontend.dis_operator import (DisFlowOperator, DisParams, make_dis, photometric_check,
+                                              pool_to_grid)
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.geometry.camera import scale_intrinsics
 from sginit_ros.geometry.lie import se3_interpolate, se3_inv
@@ -132,13 +133,14 @@ class VisualOdometry:
         motion = float(np.linalg.norm(flow, axis=-1).mean()) / self.s
         # A flow that no longer explains the image means the motion outgrew what DIS can
         # measure from here: that frame needs a keyframe too.
-        lost_flow = self._flow_residual(last.image, image, flow) > 0.75 * self.cfg.photo_sigma
+        check = photometric_check(last.image, image, flow)
+        lost_flow = float(np.median(check[1])) > 0.75 * self.cfg.photo_sigma
         # DIS also under-reads large motion in plain images; a moving camera gets a keyframe
         # at least every max_keyframe_gap frames (a static one never does).
         overdue = (self._mf_count >= self.cfg.max_keyframe_gap
                    and motion > 0.25 * self.cfg.motion_threshold)
         if motion < self.cfg.motion_threshold and not lost_flow and not overdue:
-            T_kf_cam = self._motion_only(last, image, flow) if self.initialized else np.eye(4)
+            T_kf_cam = self._motion_only(last, *check) if self.initialized else np.eye(4)
             self.records.append(_FrameRecord(frame.index, frame.stamp_ns, last.id, False, T_kf_cam))
             pose = self._world_pose(last) @ T_kf_cam
             self._last_pose = pose
@@ -153,20 +155,22 @@ class VisualOdometry:
 
     def finish(self) -> Trajectory:
         """Every frame's pose: keyframes refined, non-keyframes interpolated between them."""
-        kf_records = [r for r in self.records if r.is_keyframe]
-        kf_stamp = {r.keyframe_id: r.stamp_ns for r in kf_records}
+        # The next keyframe of every record, in one backward pass.
+        next_kf: list[Keyframe | None] = [None] * len(self.records)
+        upcoming = None
+        for n in range(len(self.records) - 1, -1, -1):
+            next_kf[n] = upcoming
+            if self.records[n].is_keyframe:
+                upcoming = self.keyframes[self.records[n].keyframe_id]
         poses = []
-        for n, r in enumerate(self.records):
+        for r, nkf in zip(self.records, next_kf):
             ref = self.keyframes[r.keyframe_id]
             T = self._world_pose(ref)
             if not r.is_keyframe:
-                nxt = next((q for q in self.records[n + 1:] if q.is_keyframe), None)
-                nkf = self.keyframes[nxt.keyframe_id] if nxt is not None else None
-                if nkf is not None and nkf.session == ref.session and kf_stamp[nkf.id] > kf_stamp[ref.id]:
-                    a = (r.stamp_ns - kf_stamp[ref.id]) / (kf_stamp[nkf.id] - kf_stamp[ref.id])
-                    T0 = torch.from_numpy(T)
-                    T1 = torch.from_numpy(self._world_pose(nkf))
-                    T = se3_interpolate(T0, T1, float(a)).numpy()
+                if nkf is not None and nkf.session == ref.session and nkf.stamp_ns > ref.stamp_ns:
+                    a = (r.stamp_ns - ref.stamp_ns) / (nkf.stamp_ns - ref.stamp_ns)
+                    T = se3_interpolate(torch.from_numpy(T), torch.from_numpy(self._world_pose(nkf)),
+                                        float(a)).numpy()
                 else:
                     T = T @ r.T_kf_cam
             poses.append(T)
@@ -275,21 +279,9 @@ class VisualOdometry:
             self._just_lost = True
             self._new_session()
 
-    def _flow_residual(self, ref: np.ndarray, image: np.ndarray, flow: np.ndarray) -> float:
-        """Median photometric error of `image` warped back to `ref` by `flow` (grey levels)."""
-        v, u = np.mgrid[0:self.size[0], 0:self.size[1]].astype(np.float32)
-        warped = cv2.remap(image, u + flow[..., 0], v + flow[..., 1], cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
-        return float(np.median(np.abs(warped.astype(np.float32) - ref.astype(np.float32))))
-
-    def _motion_only(self, kf: Keyframe, image: np.ndarray, flow: np.ndarray) -> np.ndarray:
-        """Pose of a non-keyframe from the motion-filter flow against its keyframe."""
-        v, u = np.mgrid[0:self.size[0], 0:self.size[1]].astype(np.float32)
-        xy = np.stack([u, v], -1) + flow
-        warped = cv2.remap(image, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        photo = np.abs(warped.astype(np.float32) - kf.image.astype(np.float32))
-        inside = (xy[..., 0] >= 0) & (xy[..., 0] <= self.size[1] - 1) & (xy[..., 1] >= 0) & \
-                 (xy[..., 1] <= self.size[0] - 1)
+    def _motion_only(self, kf: Keyframe, xy: np.ndarray, photo: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        """Pose of a non-keyframe from the motion-filter flow against its keyframe
+        (xy, photo, inside: that flow's photometric_check)."""
         conf = (np.exp(-(photo / self.cfg.photo_sigma) ** 2) * inside).astype(np.float32)
         target, weight = pool_to_grid(xy, conf, self.s)
         G = torch.stack([kf.G, kf.G.clone()])
