@@ -201,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_eval(sub)
     _add_demo(sub)
+    from sginit_ros.priors_cli import add_priors_commands
+
+    add_priors_commands(sub, _progress, _size)
     return parser
 
 

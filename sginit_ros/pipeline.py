@@ -27,6 +27,10 @@ def open_source(path: str | Path, sequence: str = "00", camera: str | int = 2, i
         from sginit_ros.data.bag import BagSource
 
         return BagSource(path, image_topic=image_topic)
+    if (path / "color").is_dir() and (path / "intrinsics.txt").is_file():
+        from sginit_ros.data.rgbd_folder import RgbdFolder
+
+        return RgbdFolder(path)
     from sginit_ros.data.kitti import KittiOdometry
 
     if (path / "image_l").is_dir() and str(camera) == "2":

@@ -41,6 +41,14 @@ def write_tum(path: str | Path, stamps_s: np.ndarray, poses: np.ndarray) -> None
                fmt=["%.9f"] + ["%.9e"] * 7)
 
 
+def tum_rows_to_matrices(rows: np.ndarray) -> np.ndarray:
+    """N×7 (tx ty tz qx qy qz qw) -> N×4×4."""
+    T = np.tile(np.eye(4), (len(rows), 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(rows[:, 3:7]).as_matrix()
+    T[:, :3, 3] = rows[:, :3]
+    return T
+
+
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     try:
@@ -49,7 +57,4 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise DataError(f"cannot read TUM trajectory {path}: {exc}") from exc
     if rows.shape[1] != 8:
         raise DataError(f"{path}: expected 8 columns (stamp tx ty tz qx qy qz qw), got {rows.shape[1]}")
-    T = np.tile(np.eye(4), (len(rows), 1, 1))
-    T[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
-    T[:, :3, 3] = rows[:, 1:4]
-    return rows[:, 0], T
+    return rows[:, 0], tum_rows_to_matrices(rows[:, 1:8])

@@ -1,0 +1,85 @@
+"""The `Priors` facade the engine uses: inverse depth, relative pose and a
+chained trajectory from the trained networks, on CPU or CUDA."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsError, load_checkpoint
+from sginit_ros.priors.depth_net import sigmoid_to_inv_depth
+
+
+def resolve_device(name: str) -> torch.device:
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise PriorsError(f"device {name!r} requested but CUDA is not available in this torch build")
+    return torch.device(name)
+
+
+def images_to_tensor(images) -> torch.Tensor:
+    """uint8 H×W, H×W×3 or a list of them, or a float B×3×H×W tensor in [0, 1]."""
+    if isinstance(images, torch.Tensor):
+        return images
+    if isinstance(images, np.ndarray):
+        images = [images]
+    out = []
+    for im in images:
+        im = np.asarray(im)
+        if im.ndim == 2:
+            im = np.repeat(im[..., None], 3, axis=2)
+        out.append(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float() / 255.0)
+    return torch.stack(out)
+
+
+class Priors:
+    def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu"):
+        self.device = resolve_device(device)
+        self.meta = checkpoint.meta
+        self.depth_net = checkpoint.depth_net.to(self.device).eval()
+        self.pose_net = checkpoint.pose_net.to(self.device).eval()
+
+    @classmethod
+    def from_file(cls, path: str | Path, device: str = "cpu") -> "Priors":
+        return cls(load_checkpoint(path), device)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.meta.height, self.meta.width
+
+    def _prepare(self, images) -> torch.Tensor:
+        x = images_to_tensor(images).to(self.device, torch.float32)
+        if x.ndim != 4 or x.shape[1] != 3:
+            raise ValueError(f"images must be B×3×H×W, got {tuple(x.shape)}")
+        if tuple(x.shape[-2:]) != self.size:
+            x = F.interpolate(x, size=self.size, mode="bilinear", align_corners=False, antialias=True)
+        return x
+
+    @torch.inference_mode()
+    def inv_depth(self, images, size: tuple[int, int] | None = None) -> torch.Tensor:
+        """B×1×H×W inverse depth (at the input size unless `size` is given), prior's scale."""
+        x_in = images_to_tensor(images)
+        out_size = tuple(size) if size else tuple(x_in.shape[-2:])
+        sig = self.depth_net(self._prepare(x_in))[0]
+        inv = sigmoid_to_inv_depth(sig, self.meta.min_depth, self.meta.max_depth)
+        if tuple(inv.shape[-2:]) != out_size:
+            # resampling depth (not inverse depth) keeps far structure from being smeared
+            inv = 1.0 / F.interpolate(1.0 / inv, size=out_size, mode="bilinear", align_corners=False)
+        return inv
+
+    @torch.inference_mode()
+    def relative_pose(self, img_a, img_b) -> torch.Tensor:
+        """B×4×4 T_a_b: the pose of frame b in frame a's camera coordinates."""
+        T_b_a = self.pose_net(self._prepare(img_a), self._prepare(img_b))
+        return torch.linalg.inv(T_b_a.double())
+
+    def chain(self, images) -> np.ndarray:
+        """N×4×4 T_world_cam with frame 0 as the world (paper Eq. 6, b = 0)."""
+        x = images_to_tensor(images)
+        poses = [np.eye(4)]
+        if len(x) > 1:
+            rel = self.relative_pose(x[:-1], x[1:]).cpu().numpy()
+            for T in rel:
+                poses.append(poses[-1] @ T)
+        return np.stack(poses)

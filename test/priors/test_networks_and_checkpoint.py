@@ -1,0 +1,169 @@
+import argparse
+
+import numpy as np
+import pytest
+import torch
+
+from sginit_ros.priors.api import Priors
+from sginit_ros.priors.checkpoint import (PriorsError, PriorsMeta, import_monodepth2, import_sc_depth,
+                                          load_checkpoint, new_checkpoint, read_state_file)
+from sginit_ros.priors.resnet import ResNet18
+
+SIZE = (64, 96)
+
+
+@pytest.fixture(scope="module")
+def checkpoint():
+    torch.manual_seed(1)
+    ckpt = new_checkpoint(PriorsMeta(height=SIZE[0], width=SIZE[1]))
+    for net in (ckpt.depth_net, ckpt.pose_net):  # make BN statistics non-trivial
+        net.train()
+        with torch.no_grad():
+            net.encoder(torch.rand(2, 3 * net.encoder.in_images, *SIZE))
+        net.eval()
+    return ckpt
+
+
+def _outputs(ckpt, images):
+    with torch.no_grad():
+        disp = ckpt.depth_net.eval()(images[:1])[0]
+        pose = ckpt.pose_net.eval()(images[:1], images[1:2])
+    return disp, pose
+
+
+def test_resnet18_has_torchvision_parameter_names():
+    keys = set(ResNet18().state_dict())
+    for k in ("conv1.weight", "bn1.running_mean", "layer1.0.conv1.weight", "layer2.0.downsample.0.weight",
+              "layer4.1.bn2.bias", "fc.weight"):
+        assert k in keys
+    assert sum(p.numel() for p in ResNet18().parameters()) == 11689512  # torchvision's resnet18
+
+
+def test_imagenet_file_loads_and_pose_first_layer_is_repeated(tmp_path):
+    state = ResNet18().state_dict()
+    path = tmp_path / "resnet18.pth"
+    torch.save(state, path)
+    ckpt = new_checkpoint(PriorsMeta())
+    ckpt.depth_net.encoder.load_imagenet(path)
+    ckpt.pose_net.encoder.load_imagenet(path)
+    assert torch.equal(ckpt.depth_net.encoder.encoder.conv1.weight, state["conv1.weight"])
+    w6 = ckpt.pose_net.encoder.encoder.conv1.weight
+    assert w6.shape[1] == 6 and torch.allclose(w6[:, 3:], state["conv1.weight"] / 2)
+
+
+def test_checkpoint_round_trip_full_and_half(checkpoint, tmp_path):
+    images = torch.rand(2, 3, *SIZE)
+    ref_disp, ref_pose = _outputs(checkpoint, images)
+    for half in (False, True):
+        path = tmp_path / f"p{half}.pt"
+        checkpoint.save(path, half=half)
+        loaded = load_checkpoint(path)
+        assert (loaded.meta.height, loaded.meta.width) == SIZE
+        disp, pose = _outputs(loaded, images)
+        tol = 2e-2 if half else 1e-6
+        assert torch.allclose(disp, ref_disp, atol=tol) and torch.allclose(pose, ref_pose, atol=tol)
+
+
+def test_priors_api_shapes_and_chain(checkpoint, tmp_path):
+    path = tmp_path / "p.pt"
+    checkpoint.save(path)
+    priors = Priors.from_file(path)
+    frames = [np.random.default_rng(i).integers(0, 255, (48, 80, 3), dtype=np.uint8) for i in range(4)]
+    inv = priors.inv_depth(frames)
+    assert inv.shape == (4, 1, 48, 80) and bool((inv > 0).all())
+    assert float(inv.max()) <= 1 / checkpoint.meta.min_depth + 1e-4
+    T_ab = priors.relative_pose(frames[0], frames[1])[0].numpy()
+    T_ba = priors.relative_pose(frames[1], frames[0])[0].numpy()
+    assert T_ab.shape == (4, 4) and np.allclose(T_ab[:3, :3] @ T_ab[:3, :3].T, np.eye(3), atol=1e-5)
+    assert not np.allclose(T_ab, T_ba)
+    chain = priors.chain(frames)
+    assert chain.shape == (4, 4, 4) and np.allclose(chain[0], np.eye(4))
+    step = [priors.relative_pose(frames[k], frames[k + 1])[0].numpy() for k in range(3)]
+    assert np.allclose(chain[3], chain[0] @ step[0] @ step[1] @ step[2], atol=1e-5)
+
+
+def _monodepth2_layout(ckpt, folder):
+    """Write a Monodepth2 model folder by its documented key layout."""
+    folder.mkdir()
+    strip = lambda state, prefix: {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}  # noqa
+    enc = strip(ckpt.depth_net.state_dict(), "encoder.")
+    enc.update({"height": SIZE[0], "width": SIZE[1], "use_stereo": False})
+    torch.save(enc, folder / "encoder.pth")
+    torch.save(strip(ckpt.depth_net.state_dict(), "decoder."), folder / "depth.pth")
+    torch.save(strip(ckpt.pose_net.state_dict(), "encoder."), folder / "pose_encoder.pth")
+    pose = strip(ckpt.pose_net.state_dict(), "decoder.")
+    # released pose decoders predict 2 frames: 12 outputs, the first 6 for the pair
+    pose["net.3.weight"] = torch.cat([pose["net.3.weight"], torch.randn_like(pose["net.3.weight"])])
+    pose["net.3.bias"] = torch.cat([pose["net.3.bias"], torch.randn_like(pose["net.3.bias"])])
+    torch.save(pose, folder / "pose.pth")
+
+
+def test_monodepth2_import_reproduces_outputs(checkpoint, tmp_path):
+    _monodepth2_layout(checkpoint, tmp_path / "mono_640x192")
+    imported = import_monodepth2(tmp_path / "mono_640x192")
+    images = torch.rand(2, 3, *SIZE)
+    for a, b in zip(_outputs(imported, images), _outputs(checkpoint, images)):
+        assert torch.allclose(a, b, atol=1e-6)
+    assert (imported.meta.height, imported.meta.width) == SIZE
+
+
+def _sc_depth_key(key: str) -> str:
+    """Our key -> SC-Depth's (depth_net.decoder.upconvs0/1, dispconvs; pose_net.decoder.conv_squeeze, convs_pose)."""
+    net, rest = key.split(".", 1)
+    if rest.startswith("encoder."):
+        return f"{net}.{rest}"
+    parts = rest.split(".")
+    idx = int(parts[2])
+    if net == "depth_net":
+        name = ("dispconvs", idx - 10) if idx >= 10 else (("upconvs0", "upconvs1")[idx % 2], idx // 2)
+    else:
+        name = ("conv_squeeze", None) if idx == 0 else ("convs_pose", idx - 1)
+    mid = name[0] if name[1] is None else f"{name[0]}.{name[1]}"
+    return ".".join([net, "decoder", mid] + parts[3:])
+
+
+def test_sc_depth_lightning_checkpoint_imports_as_data(checkpoint, tmp_path):
+    state = {}
+    for net in ("depth_net", "pose_net"):
+        for k, v in getattr(checkpoint, net).state_dict().items():
+            if ".fc." not in k:
+                state[_sc_depth_key(f"{net}.{k}")] = v
+    assert "depth_net.decoder.upconvs1.4.conv.conv.weight" in state
+    assert "pose_net.decoder.convs_pose.2.bias" in state
+    path = tmp_path / "epoch=93-val_loss=0.1384.ckpt"
+    torch.save({"epoch": 93, "state_dict": state, "hyper_parameters": argparse.Namespace(lr=1e-4)}, path)
+    imported = import_sc_depth(path, SIZE)
+    images = torch.rand(2, 3, *SIZE)
+    disp, _ = _outputs(imported, images)
+    checkpoint.depth_net.decoder.upsample_mode = "bilinear"  # SC-Depth's decoder upsamples bilinearly
+    try:
+        ref, _ = _outputs(checkpoint, images)
+    finally:
+        checkpoint.depth_net.decoder.upsample_mode = "nearest"
+    assert torch.allclose(disp, ref, atol=1e-6)
+    assert imported.meta.pose_format == "translation_euler" and imported.meta.upsample == "bilinear"
+
+
+class _Evil:
+    def __reduce__(self):
+        import os
+        return (os.system, ("touch /tmp/sginit_should_not_exist",))
+
+
+def test_unreadable_or_unsafe_files_give_clear_errors(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00not a checkpoint" * 10)
+    with pytest.raises(PriorsError, match="junk.pt"):
+        load_checkpoint(junk)
+    evil = tmp_path / "evil.pt"
+    torch.save({"x": _Evil()}, evil)
+    with pytest.raises(PriorsError, match="refused"):
+        read_state_file(evil)
+    other = tmp_path / "plain.pt"
+    torch.save({"weights": torch.zeros(1)}, other)
+    with pytest.raises(PriorsError, match="not an sginit priors checkpoint"):
+        load_checkpoint(other)
+    with pytest.raises(PriorsError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(PriorsError, match="missing"):
+        import_monodepth2(tmp_path)

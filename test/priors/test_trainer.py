@@ -1,0 +1,74 @@
+import csv
+import os
+import re
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sginit_ros.priors.checkpoint import load_checkpoint
+from sginit_ros.priors.trainer import TrainConfig, resume_path, train
+from sginit_ros.priors.zero_shot import PseudoDepthFolder, write_simulated
+from sginit_ros.data.kitti import KittiOdometry
+
+
+def test_loss_falls_over_30_steps_and_resume_continues(tiny_synth, tmp_path):
+    out = tmp_path / "p.pt"
+    # the drive six times over: 30 steps are one epoch, so one checkpoint write
+    cfg = TrainConfig(inputs=[str(tiny_synth)] * 6, out=str(out), size=(64, 192), epochs=100, max_steps=30, batch=2,
+                      lr=5e-4, jitter=False, flip=False, seed=3)
+    summary = train(cfg, log=lambda m: None)
+    rows = list(csv.DictReader(open(tmp_path / "p.csv")))
+    assert len(rows) == 30 and summary["steps"] == 30
+    photo = np.array([float(r["photo"]) for r in rows])
+    assert photo[-8:].mean() < 0.9 * photo[:3].mean(), photo.round(4).tolist()
+    ckpt = load_checkpoint(out)
+    assert ckpt.meta.step == 30 and ckpt.meta.train_config["lr"] == 5e-4
+    # the same output again needs --force; resuming continues the step count
+    with pytest.raises(Exception, match="exists"):
+        train(cfg, log=lambda m: None)
+    cfg2 = TrainConfig(**{**cfg.__dict__, "resume": str(resume_path(out)), "max_steps": 32})
+    assert train(cfg2, log=lambda m: None)["steps"] == 32
+    assert len(list(csv.DictReader(open(tmp_path / "p.csv")))) == 32
+
+
+def test_zero_shot_guided_step_and_simulated_provider(tiny_synth, tmp_path):
+    source = KittiOdometry(tiny_synth)
+    zs = tmp_path / "zs"
+    write_simulated(source, zs, seed=1)
+    folder = PseudoDepthFolder(zs, len(source))
+    assert folder.kind == "disparity"
+    gt, sim = source.depth(3), folder[3]
+    valid = gt > 0
+    assert not np.allclose(sim[valid], gt[valid])  # degraded, not the ground truth
+    ranks = lambda a: np.argsort(np.argsort(a))  # noqa: E731
+    corr = np.corrcoef(ranks(sim[valid]), ranks(gt[valid]))[0, 1]
+    assert corr > 0.8  # but ordered like it
+    cfg = TrainConfig(inputs=[str(tiny_synth)], zero_shot=[str(zs)], out=str(tmp_path / "g.pt"), size=(64, 192),
+                      max_steps=2, batch=2)
+    train(cfg, log=lambda m: None)
+    row = list(csv.DictReader(open(tmp_path / "g.csv")))[-1]
+    assert float(row["normal"]) > 0 and float(row["rank"]) > 0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.timeout(240)
+def test_ddp_two_cpu_processes_agree_on_weights(tiny_synth, tmp_path):
+    out = tmp_path / "ddp.pt"
+    env = dict(os.environ, OMP_NUM_THREADS="1", MASTER_ADDR="127.0.0.1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "sginit_ros.cli", "train", "--input", str(tiny_synth),
+           "--out", str(out), "--size", "64x192", "--batch", "2", "--max-steps", "3", "--threads", "1"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    sums = dict(re.findall(r"rank (\d) weights checksum (\S+)", proc.stderr))
+    assert set(sums) == {"0", "1"}, proc.stderr[-2000:]
+    assert sums["0"] == sums["1"]
+    assert load_checkpoint(out).meta.step == 3
