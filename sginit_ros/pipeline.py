@@ -46,7 +46,8 @@ def prepare_output(out: Path, force: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
-def run_vo(source, cfg: SginitConfig, progress=None):
+def build_vo(cfg: SginitConfig):
+    """The VisualOdometry a configuration describes (shared by `sginit run` and vo_node)."""
     from sginit_ros.frontend.vo import VisualOdometry
 
     if cfg.init.mode not in ("default", "default_cv"):
@@ -54,7 +55,11 @@ def run_vo(source, cfg: SginitConfig, progress=None):
                         "(available: default, default_cv)")
     from sginit_ros.frontend.initializers import DefaultInit
 
-    vo = VisualOdometry(cfg.frontend, DefaultInit(constant_velocity=cfg.init.mode == "default_cv"))
+    return VisualOdometry(cfg.frontend, DefaultInit(constant_velocity=cfg.init.mode == "default_cv"))
+
+
+def run_vo(source, cfg: SginitConfig, progress=None):
+    vo = build_vo(cfg)
     frame_ms = []
     statuses = {}
     for frame in source:

@@ -191,6 +191,13 @@ class BagSource:
             out.append(T)
         return np.stack(out)
 
+    def raw_ground_truth(self):
+        """(log_time_ns, CDR bytes) of every ground-truth message, for copying into another bag."""
+        if self._gt_con is None:
+            return
+        for _con, t, raw in self._reader.messages(connections=[self._gt_con]):
+            yield t, raw
+
     def close(self) -> None:
         if self._reader is not None:
             try:

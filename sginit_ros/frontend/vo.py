@@ -179,6 +179,17 @@ class VisualOdometry:
                           np.array([r.is_keyframe for r in self.records], dtype=bool),
                           np.array([r.index for r in self.records], dtype=np.int64))
 
+    def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]:
+        """(stamp_ns, current refined T_world_cam) of the newest `last` keyframes, oldest first."""
+        kfs = sorted(self.keyframes.values(), key=lambda k: k.id)
+        if last is not None:
+            kfs = kfs[-last:] if last > 0 else []
+        return [(kf.stamp_ns, self._world_pose(kf)) for kf in kfs]
+
+    @property
+    def keyframe_count(self) -> int:
+        return len(self.keyframes)
+
     def keyframe_depths(self) -> dict[int, np.ndarray]:
         """Frame index -> BA-grid inverse depth of every keyframe (float32)."""
         out = {}

@@ -1,13 +1,17 @@
 """`vo_node`: the rclpy node (`ros2 run sginit_ros vo_node`).
 
-This build receives and validates the camera stream (image + camera_info,
-SensorData QoS), gates images on camera_info, counts what it skips, and
-publishes /diagnostics. The tracking engine attaches to `_on_frame`.
+Callbacks convert and enqueue; a worker thread (ros/worker.py) owns the
+VisualOdometry; ros/outputs.py publishes; ros/replay.py feeds a bag instead
+of subscriptions when replay_bag is set.
 """
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
+from datetime import datetime
+from pathlib import Path
 
 from sginit_ros.config import ConfigError, SginitConfig, flatten
 
@@ -16,8 +20,20 @@ USAGE = """usage: vo_node [--help] [--ros-args ...]
 Monocular dense visual odometry node (sginit_ros).
 
 Subscribes:  input.image_topic (sensor_msgs/Image, or CompressedImage when
-             input.compressed), input.camera_info_topic (sensor_msgs/CameraInfo)
-Publishes:   /diagnostics (diagnostic_msgs/DiagnosticArray)
+             input.compressed; SensorData QoS), input.camera_info_topic
+             (sensor_msgs/CameraInfo). Not used when replay_bag is set.
+Publishes:   ~/odometry (nav_msgs/Odometry, every processed frame, stamped
+             with the image stamp; twist from consecutive poses; fixed
+             diagonal covariance: 1e-2 position / 1e-3 rotation while
+             tracking, 1e3 while initialising or lost; map units, no metric
+             scale), ~/path (nav_msgs/Path of refined keyframe poses, at most
+             output.path_max_length), ~/keyframe_depth (sensor_msgs/Image
+             32FC1 at the BA grid, NaN = no depth), /diagnostics, /tf when
+             tf2_msgs is importable, /clock in replay mode.
+Services:    ~/reset (std_srvs/Trigger), ~/save_trajectory (std_srvs/Trigger:
+             TUM and KITTI files in output.trajectory_dir).
+Frames:      odom_frame -> base_frame (if set, via base_from_camera = T_base_cam)
+             or the camera frame (frames.camera_frame, else the image frame_id).
 
 Parameters (ROS names; defaults as in share/sginit_ros/config/params.yaml):
 {params}
@@ -25,9 +41,11 @@ Parameters (ROS names; defaults as in share/sginit_ros/config/params.yaml):
 Examples:
   ros2 run sginit_ros vo_node --ros-args --params-file config/params.yaml
   ros2 run sginit_ros vo_node --ros-args -p input.image_topic:=/cam/image_raw
+  ros2 run sginit_ros vo_node --ros-args -p replay_bag:=kitti.bag -p record_out:=out.bag
 """
 
 WAIT_WARN_PERIOD_S = 5.0
+SERVICE_TIMEOUT_S = 30.0
 
 
 def usage() -> str:
@@ -35,32 +53,102 @@ def usage() -> str:
     return USAGE.format(params=rows)
 
 
+def save_trajectory_files(trajectory, folder: str | Path) -> list[str]:
+    """Timestamped TUM and KITTI files; never overwrites an existing file."""
+    from sginit_ros.data.trajectory_io import write_kitti_poses, write_tum
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    base = f"sginit_{datetime.now():%Y%m%d-%H%M%S}"
+    n = 0
+    while any((folder / f"{base}{'_%d' % n if n else ''}_{k}.txt").exists() for k in ("tum", "kitti")):
+        n += 1
+    stem = f"{base}{'_%d' % n if n else ''}"
+    tum, kitti = folder / f"{stem}_tum.txt", folder / f"{stem}_kitti.txt"
+    write_tum(tum, trajectory.stamps_ns.astype("float64") * 1e-9, trajectory.T_world_cam)
+    write_kitti_poses(kitti, trajectory.T_world_cam)
+    return [str(tum), str(kitti)]
+
+
 def _make_node_class():
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
     from rclpy.node import Node
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+    from std_srvs.srv import Trigger
 
-    from sginit_ros.data.frame import DataError
+    from sginit_ros.data.frame import DataError, Frame
+    from sginit_ros.pipeline import build_vo
     from sginit_ros.ros.convert import camera_info_to_K, image_from_msg
+    from sginit_ros.ros.outputs import OutputPublisher
     from sginit_ros.ros.params import declare_config
+    from sginit_ros.ros.worker import FrameItem, VoWorker
 
     class VoNode(Node):
         def __init__(self, **kwargs):
             super().__init__("vo_node", **kwargs)
             self.cfg: SginitConfig = declare_config(self)
+            build_vo(self.cfg)  # fail now, with the config error, not in the worker
+            self.done = threading.Event()  # set when a replay has ended
             self.counts = {"images": 0, "waiting_for_camera_info": 0, "malformed": 0, "frames": 0}
             self.K = None
             self.info_size = None
             self._last_wait_warn = 0.0
-            c = self.cfg.input
-            msg_type = CompressedImage if c.compressed else Image
-            self.create_subscription(msg_type, c.image_topic, self._on_image, qos_profile_sensor_data)
-            self.create_subscription(CameraInfo, c.camera_info_topic, self._on_camera_info, 10)
+            self._latency_ms: list[float] = []
+            self._status = "waiting for camera_info"
+            self._DataError, self._Frame, self._FrameItem = DataError, Frame, FrameItem
+            self.recorder = None
+            if self.cfg.record_out:
+                from sginit_ros.ros.recorder import OutputBag
+
+                self.recorder = OutputBag(self.cfg.record_out)
+            self.outputs = OutputPublisher(self, self.cfg, self.recorder)
+            replay = bool(self.cfg.replay_bag)
+            self.worker = VoWorker(lambda: build_vo(self.cfg), self._on_output, self.get_logger().warning,
+                                   live=not (replay and self.cfg.replay_rate == 0),
+                                   queue_size=self.cfg.input.queue_size)
+            services = MutuallyExclusiveCallbackGroup()  # its own executor thread: waits never stall images
+            self.create_service(Trigger, "~/reset", self._srv_reset, callback_group=services)
+            self.create_service(Trigger, "~/save_trajectory", self._srv_save, callback_group=services)
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self.create_timer(1.0, self._publish_diagnostics)
-            self._DataError = DataError
-            self.get_logger().info(f"listening on {c.image_topic} and {c.camera_info_topic}")
+            self.worker.start()
+            self.replay = None
+            if replay:
+                self._start_replay()
+            else:
+                c = self.cfg.input
+                msg_type = CompressedImage if c.compressed else Image
+                self.create_subscription(msg_type, c.image_topic, self._on_image, qos_profile_sensor_data)
+                self.create_subscription(CameraInfo, c.camera_info_topic, self._on_camera_info, 10)
+                self.get_logger().info(f"listening on {c.image_topic} and {c.camera_info_topic}")
+
+        # ---------------------------------------------------------------- input
+        def _start_replay(self):
+            from rosgraph_msgs.msg import Clock
+
+            from sginit_ros.ros.outputs import _stamp
+            from sginit_ros.ros.replay import BagReplay, open_replay_source
+
+            source = open_replay_source(self.cfg, self.get_logger().info)
+            clock_pub = self.create_publisher(Clock, "/clock", 10)
+
+            def publish_clock(ns):
+                clock_pub.publish(Clock(clock=_stamp(ns)))
+
+            self._status = "replaying"
+            frame_id = self.cfg.frames.camera_frame or "camera_optical_frame"
+            self.replay = BagReplay(source, self.worker, self.cfg.replay_rate, frame_id, publish_clock,
+                                    self.get_logger().warning, threading.Event())
+            self.get_logger().info(f"replaying {len(source)} frames of {source.image_topic} from {self.cfg.replay_bag} "
+                                   f"at {'full speed' if self.cfg.replay_rate == 0 else f'{self.cfg.replay_rate}x'}")
+            self.replay.start()
+            self.create_timer(0.2, self._check_replay_end)
+
+        def _check_replay_end(self):
+            if self.replay.finished.is_set() and not self.done.is_set():
+                self.worker.wait_idle(timeout=0.0) and self.done.set()
 
         def _on_camera_info(self, msg: CameraInfo) -> None:
             try:
@@ -86,19 +174,92 @@ def _make_node_class():
                 self.counts["malformed"] += 1
                 self.get_logger().warning(f"skipping malformed image ({self.counts['malformed']} so far): {exc}")
                 return
-            self._on_frame(image, msg.header)
+            K = self.K
+            if self.info_size and self.info_size != image.shape[:2] and all(self.info_size):
+                from sginit_ros.geometry.camera import scale_intrinsics
 
-        def _on_frame(self, image, header) -> None:
+                K = scale_intrinsics(K, self.info_size, image.shape[:2])  # camera_info of another binning
+            stamp = msg.header.stamp
+            frame = self._Frame(image, int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), K, self.counts["frames"])
             self.counts["frames"] += 1
+            self.worker.submit(self._FrameItem(frame, msg.header.frame_id, time.monotonic_ns()))
+
+        # ---------------------------------------------------------------- output
+        def _on_output(self, output) -> None:
+            if output.reset_reason:
+                self.outputs.reset()
+            self.outputs.publish(output, self.worker.vo)
+            self._latency_ms.append(output.latency_ms)
+            del self._latency_ms[:-100]
+            self._status = output.result.status.value
+
+        def _srv_reset(self, request, response):
+            try:
+                self.worker.request_reset("~/reset service", timeout=SERVICE_TIMEOUT_S)
+                self.outputs.reset()
+                response.success, response.message = True, "tracker reset"
+            except (TimeoutError, RuntimeError) as exc:
+                response.success, response.message = False, str(exc)
+            return response
+
+        def save_trajectory(self) -> list[str]:
+            traj = self.worker.call(lambda vo: vo.finish(), timeout=SERVICE_TIMEOUT_S)
+            if len(traj.stamps_ns) == 0:
+                return []
+            return save_trajectory_files(traj, self.cfg.output.trajectory_dir)
+
+        def _srv_save(self, request, response):
+            try:
+                files = self.save_trajectory()
+                response.success = bool(files)
+                response.message = " ".join(files) if files else "no frames tracked yet"
+            except (TimeoutError, RuntimeError, OSError) as exc:
+                response.success, response.message = False, f"saving failed: {exc}"
+            return response
 
         def _publish_diagnostics(self) -> None:
+            import numpy as np
+
             status = DiagnosticStatus(name="sginit_ros: vo_node", hardware_id="camera")
-            status.level = DiagnosticStatus.OK if self.K is not None else DiagnosticStatus.WARN
-            status.message = "receiving" if self.K is not None else "waiting for camera_info"
-            status.values = [KeyValue(key=k, value=str(v)) for k, v in self.counts.items()]
+            lost = self._status == "lost"
+            waiting = self.K is None and self.replay is None
+            status.level = DiagnosticStatus.WARN if (waiting or lost) else DiagnosticStatus.OK
+            status.message = self._status
+            lat = np.array(self._latency_ms) if self._latency_ms else None
+            values = dict(self.counts)
+            values.update({f"worker_{k}": v for k, v in self.worker.stats.items()})
+            values.update({"queue_drops": self.worker.stats["dropped"], "queued": self.worker.queued,
+                           "keyframes": self.worker.vo.keyframe_count,
+                           "fps": round(self.worker.processing_fps, 2),
+                           "latency_ms_median": round(float(np.median(lat)), 1) if lat is not None else -1,
+                           "latency_ms_p95": round(float(np.percentile(lat, 95)), 1) if lat is not None else -1,
+                           "odometry_published": self.outputs.counts["odometry"]})
+            status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             arr = DiagnosticArray(status=[status])
             arr.header.stamp = self.get_clock().now().to_msg()
             self.diag_pub.publish(arr)
+
+        # ---------------------------------------------------------------- shutdown
+        def flush(self) -> list[str]:
+            """Process what is queued, write the trajectory and close the output bag."""
+            if self.replay is not None:
+                self.replay.stop_event.set()
+                self.replay.join(5.0)
+            self.worker.stop(drain=True)
+            files = []
+            try:
+                traj = self.worker.vo.finish()
+                if len(traj.stamps_ns):
+                    files = save_trajectory_files(traj, self.cfg.output.trajectory_dir)
+                    self.get_logger().info(f"trajectory written: {' '.join(files)}")
+            finally:
+                if self.recorder is not None:
+                    if self.replay is not None:
+                        for t, raw in self.replay.source.raw_ground_truth():
+                            self.recorder.write_raw(self.replay.source.gt_topic, "nav_msgs/msg/Odometry", raw, t)
+                    self.recorder.close()
+                    self.get_logger().info(f"outputs recorded to {self.recorder.path}: {self.recorder.counts}")
+            return files
 
     return VoNode
 
@@ -116,24 +277,40 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=argv)
+    from sginit_ros.data.frame import DataError
+
+    # Our own SIGINT/SIGTERM handling: stop spinning, then flush with the context still alive.
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node = None
+    code = 0
     try:
         node = _make_node_class()()
-        rclpy.spin(node)
-    except ConfigError as exc:
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(node)
+        while rclpy.ok() and not stop.is_set() and not node.done.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        if node.replay is not None and node.replay.error is not None:
+            code = 1
+    except (ConfigError, DataError) as exc:
         print(f"vo_node: error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
-            node.destroy_node()
+            try:
+                node.flush()
+            finally:
+                node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    return 0
+    return code
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ def _image_msg(node, h=48, w=64, encoding="mono8"):
 def _diag_values(arr):
     for st in arr.status:
         if st.name.startswith("sginit_ros"):
-            return {kv.key: int(kv.value) for kv in st.values}
+            return {kv.key: float(kv.value) for kv in st.values}
     return None
 
 
@@ -53,10 +53,16 @@ def test_images_wait_for_camera_info_and_malformed_are_counted(ros_context, venv
         info.k = [50.0, 0.0, 32.0, 0.0, 50.0, 24.0, 0.0, 0.0, 1.0]
         info_timer = node.create_timer(0.2, lambda: info_pub.publish(info))
         assert spin_until(node, lambda: (latest.get("v") or {}).get("frames", 0) >= 3, 30.0)
-        bad = _image_msg(node)
-        bad.encoding = "yuv422_weird"
-        node.create_timer(0.1, lambda: img_pub.publish(bad))
-        assert spin_until(node, lambda: latest["v"].get("malformed", 0) >= 2, 30.0)
+        node.destroy_timer(timer)
+        wrong_encoding = _image_msg(node)
+        wrong_encoding.encoding = "yuv422_weird"
+        short = _image_msg(node)
+        short.data = short.data[:-10]  # wrong data length
+        empty = _image_msg(node)
+        empty.height, empty.width, empty.step, empty.data = 0, 0, 0, b""  # zero size
+        bad = iter([wrong_encoding, short, empty] * 100)
+        timer = node.create_timer(0.1, lambda: img_pub.publish(next(bad)))
+        assert spin_until(node, lambda: latest["v"].get("malformed", 0) >= 6, 30.0)
         assert proc.poll() is None, "vo_node died on malformed input"
         node.destroy_timer(timer)
         node.destroy_timer(info_timer)
@@ -66,3 +72,5 @@ def test_images_wait_for_camera_info_and_malformed_are_counted(ros_context, venv
         out, _ = proc.communicate(timeout=20)
     assert "no camera_info yet on /t/camera_info" in out
     assert "skipping malformed image" in out
+    for reason in ("yuv422_weird", "data", "size"):
+        assert reason in out, reason

@@ -1,0 +1,181 @@
+"""What vo_node publishes: nav_msgs/Odometry, nav_msgs/Path, keyframe depth
+(sensor_msgs/Image 32FC1), /tf when tf2_msgs exists, and the same messages
+into an MCAP bag when recording.
+
+Pose convention: the odom frame is where the camera (or, with base_frame, the
+base) was at the first frame; with T_base_cam the extrinsic,
+T_odom_base(t) = T_base_cam · T_world_cam(t) · T_base_cam⁻¹. Monocular VO has no
+metric scale: positions and velocities are in map units.
+
+Covariance (documented, not estimated): diagonal, position variance
+POSITION_VAR and rotation variance ROTATION_VAR while tracking (map units² and
+rad²), UNCERTAIN_VAR while initialising or just after tracking was lost.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+POSITION_VAR = 1e-2
+ROTATION_VAR = 1e-3
+UNCERTAIN_VAR = 1e3
+
+
+def extrinsic_matrix(xyz_quat: list[float]) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(xyz_quat[3:7]).as_matrix()
+    T[:3, 3] = xyz_quat[:3]
+    return T
+
+
+def child_pose(T_world_cam: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
+    return T_base_cam @ T_world_cam @ np.linalg.inv(T_base_cam)
+
+
+def twist_between(T_prev: np.ndarray, T_curr: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Linear and angular velocity in the child frame (REP 105 Odometry twist)."""
+    if dt <= 0:
+        return np.zeros(3), np.zeros(3)
+    delta = np.linalg.inv(T_prev) @ T_curr
+    return delta[:3, 3] / dt, Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
+
+
+def pose_covariance(status: str) -> list[float]:
+    pos, rot = (POSITION_VAR, ROTATION_VAR) if status == "tracking" else (UNCERTAIN_VAR, UNCERTAIN_VAR)
+    return np.diag([pos] * 3 + [rot] * 3).ravel().tolist()
+
+
+def depth_from_inv_depth(inv: np.ndarray) -> np.ndarray:
+    """float32 depth with NaN where the inverse depth is unusable (REP 118)."""
+    inv = np.asarray(inv, dtype=np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(np.isfinite(inv) & (inv > 1e-6), 1.0 / inv, np.nan)
+    return depth.astype(np.float32)
+
+
+def _stamp(ns: int):
+    from builtin_interfaces.msg import Time
+
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def _pose_msg(T: np.ndarray):
+    from geometry_msgs.msg import Pose
+
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = (float(v) for v in T[:3, 3])
+    q = Rotation.from_matrix(T[:3, :3]).as_quat()
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(v) for v in q)
+    return p
+
+
+def _try_tf_message():
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError:
+        return None
+    return TFMessage
+
+
+class OutputPublisher:
+    """Publishers of one node; `publish(output)` is called from the worker thread."""
+
+    def __init__(self, node, cfg, recorder=None):
+        from nav_msgs.msg import Odometry, Path
+        from sensor_msgs.msg import Image
+
+        self.node = node
+        self.cfg = cfg
+        self.recorder = recorder
+        self.T_base_cam = extrinsic_matrix(cfg.frames.base_from_camera) if cfg.frames.base_frame else np.eye(4)
+        self.odom_pub = node.create_publisher(Odometry, "~/odometry", 10)
+        self.path_pub = node.create_publisher(Path, "~/path", 1)
+        self.depth_pub = node.create_publisher(Image, "~/keyframe_depth", 1) if cfg.output.publish_depth else None
+        self.TFMessage = _try_tf_message() if cfg.frames.publish_tf else None
+        self.tf_pub = node.create_publisher(self.TFMessage, "/tf", 10) if self.TFMessage else None
+        if cfg.frames.publish_tf and self.TFMessage is None:
+            node.get_logger().info("tf2_msgs is not importable (pip-only ROS install): /tf is not published; "
+                                   "Odometry carries the same transform")
+        self.topics = {"odometry": self.odom_pub.topic_name, "path": self.path_pub.topic_name,
+                       "keyframe_depth": self.depth_pub.topic_name if self.depth_pub else None}
+        self._prev = None  # (stamp_ns, T) of the last published pose
+        self.counts = {"odometry": 0, "path": 0, "keyframe_depth": 0, "tf": 0}
+
+    def _child_frame(self, image_frame: str) -> str:
+        return self.cfg.frames.base_frame or self.cfg.frames.camera_frame or image_frame or "camera"
+
+    def _camera_frame(self, image_frame: str) -> str:
+        return self.cfg.frames.camera_frame or image_frame or "camera"
+
+    def _send(self, pub, msg, key: str, stamp_ns: int) -> None:
+        if self.recorder is not None:  # first: a publish failing at shutdown must not lose the record
+            self.recorder.write(pub.topic_name, msg, stamp_ns)
+        pub.publish(msg)
+        self.counts[key] += 1
+
+    def reset(self) -> None:
+        self._prev = None
+
+    def publish(self, output, vo) -> None:
+        from nav_msgs.msg import Odometry
+
+        res = output.result
+        stamp_ns = res.stamp_ns
+        child = self._child_frame(output.item.frame_id)
+        T = child_pose(res.T_world_cam, self.T_base_cam)
+        odom = Odometry()
+        odom.header.stamp = _stamp(stamp_ns)
+        odom.header.frame_id = self.cfg.frames.odom_frame
+        odom.child_frame_id = child
+        odom.pose.pose = _pose_msg(T)
+        odom.pose.covariance = pose_covariance(res.status.value)
+        if self._prev is not None and output.reset_reason is None:
+            v, w = twist_between(self._prev[1], T, (stamp_ns - self._prev[0]) / 1e9)
+            odom.twist.twist.linear.x, odom.twist.twist.linear.y, odom.twist.twist.linear.z = (float(x) for x in v)
+            odom.twist.twist.angular.x, odom.twist.twist.angular.y, odom.twist.twist.angular.z = (float(x) for x in w)
+            odom.twist.covariance = pose_covariance(res.status.value)
+        else:
+            odom.twist.covariance = pose_covariance("uncertain")
+        self._prev = (stamp_ns, T)
+        self._send(self.odom_pub, odom, "odometry", stamp_ns)
+        if self.tf_pub is not None:
+            from geometry_msgs.msg import TransformStamped
+
+            tf = TransformStamped()
+            tf.header = odom.header
+            tf.child_frame_id = child
+            p = odom.pose.pose
+            tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = \
+                p.position.x, p.position.y, p.position.z
+            tf.transform.rotation = p.orientation
+            self._send(self.tf_pub, self.TFMessage(transforms=[tf]), "tf", stamp_ns)
+        if res.is_keyframe:
+            self._publish_path(vo, stamp_ns)
+            if self.depth_pub is not None and res.inv_depth is not None:
+                self._publish_depth(res.inv_depth, stamp_ns, self._camera_frame(output.item.frame_id))
+
+    def _publish_path(self, vo, stamp_ns: int) -> None:
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Path
+
+        path = Path()
+        path.header.stamp = _stamp(stamp_ns)
+        path.header.frame_id = self.cfg.frames.odom_frame
+        for kf_stamp, T_world_cam in vo.keyframe_history(self.cfg.output.path_max_length):
+            ps = PoseStamped()
+            ps.header.stamp = _stamp(kf_stamp)
+            ps.header.frame_id = self.cfg.frames.odom_frame
+            ps.pose = _pose_msg(child_pose(T_world_cam, self.T_base_cam))
+            path.poses.append(ps)
+        self._send(self.path_pub, path, "path", stamp_ns)
+
+    def _publish_depth(self, inv_depth: np.ndarray, stamp_ns: int, frame_id: str) -> None:
+        from sensor_msgs.msg import Image
+
+        depth = depth_from_inv_depth(inv_depth)
+        msg = Image(height=depth.shape[0], width=depth.shape[1], encoding="32FC1", is_bigendian=0,
+                    step=depth.shape[1] * 4)
+        msg.header.stamp = _stamp(stamp_ns)
+        msg.header.frame_id = frame_id
+        msg.data = depth.tobytes()
+        self._send(self.depth_pub, msg, "keyframe_depth", stamp_ns)

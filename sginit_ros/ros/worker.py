@@ -1,0 +1,190 @@
+"""The worker thread that owns the VisualOdometry. Callbacks only enqueue;
+the engine runs here, so the executor never waits on it. No rclpy imports:
+the worker is plain threading and testable on its own."""
+from __future__ import annotations
+
+import collections
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from sginit_ros.data.frame import Frame
+from sginit_ros.frontend.vo import TrackResult
+
+
+@dataclass
+class FrameItem:
+    frame: Frame
+    frame_id: str  # the image's header.frame_id
+    received_ns: int  # time.monotonic_ns() at arrival, for latency
+
+
+@dataclass
+class WorkerOutput:
+    item: FrameItem
+    result: TrackResult
+    latency_ms: float  # arrival -> result
+    reset_reason: str | None  # why the tracker was reset just before this frame
+
+
+class VoWorker:
+    """Bounded queue in front of the engine.
+
+    live=True: a full queue drops its oldest frame (counted), so the newest
+    image is always the next one processed; live=False (replay): submit blocks
+    until there is room, so every frame is processed in order.
+    """
+
+    def __init__(self, make_vo: Callable, on_output: Callable[[WorkerOutput], None],
+                 log_warning: Callable[[str], None], live: bool = True, queue_size: int = 4):
+        self._make_vo = make_vo
+        self.vo = make_vo()
+        self._on_output = on_output
+        self._warn = log_warning
+        self.live = live
+        self.queue_size = max(1, int(queue_size))
+        self._queue: collections.deque = collections.deque()
+        self._calls: collections.deque = collections.deque()
+        self._cond = threading.Condition()
+        self._stopping = False
+        self._drain = True
+        self._busy = False
+        self.stats = {"processed": 0, "dropped": 0, "resets": 0, "engine_errors": 0}
+        self._last_stamp = None
+        self._last_K = None
+        self._last_size = None
+        self._proc_ms = collections.deque(maxlen=50)
+        self._thread = threading.Thread(target=self._run, name="sginit_vo_worker", daemon=True)
+
+    # ------------------------------------------------------------ producer side
+    def start(self) -> None:
+        self._thread.start()
+
+    def submit(self, item: FrameItem, timeout: float | None = None) -> bool:
+        with self._cond:
+            if self._stopping:
+                return False
+            if self.live:
+                while len(self._queue) >= self.queue_size:
+                    self._queue.popleft()
+                    self.stats["dropped"] += 1
+            else:
+                ok = self._cond.wait_for(lambda: len(self._queue) < self.queue_size or self._stopping, timeout)
+                if not ok or self._stopping:
+                    return False
+            self._queue.append(item)
+            self._cond.notify_all()
+        return True
+
+    def call(self, fn: Callable, timeout: float = 30.0):
+        """Run fn(vo) on the worker thread between two frames and return its result."""
+        done = threading.Event()
+        box: dict = {}
+
+        def task(vo):
+            try:
+                box["value"] = fn(vo)
+            except Exception as exc:  # noqa: BLE001 - handed back to the caller
+                box["error"] = exc
+            finally:
+                done.set()
+
+        with self._cond:
+            self._calls.append(task)
+            self._cond.notify_all()
+        if not self._thread.is_alive():
+            raise RuntimeError("the VO worker is not running")
+        if not done.wait(timeout):
+            raise TimeoutError(f"the VO worker did not answer within {timeout:.0f} s")
+        if "error" in box:
+            raise box["error"]
+        return box.get("value")
+
+    def request_reset(self, reason: str, timeout: float = 30.0) -> None:
+        self.call(lambda vo: self._reset(reason), timeout)
+
+    def stop(self, drain: bool = True, timeout: float | None = None) -> None:
+        """Stop after the queued frames (drain) or at once; joins the thread."""
+        with self._cond:
+            self._stopping = True
+            self._drain = drain
+            if not drain:
+                self._queue.clear()
+            self._cond.notify_all()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._queue and not self._busy, timeout)
+
+    @property
+    def queued(self) -> int:
+        return len(self._queue)
+
+    @property
+    def processing_fps(self) -> float:
+        return 1000.0 / float(np.mean(self._proc_ms)) if self._proc_ms else 0.0
+
+    # ------------------------------------------------------------ worker side
+    def _reset(self, reason: str) -> None:
+        self._warn(f"resetting the tracker: {reason}")
+        self.vo = self._make_vo()
+        self.stats["resets"] += 1
+        self._last_stamp = self._last_K = self._last_size = None
+
+    def _needs_reset(self, frame: Frame) -> str | None:
+        if self._last_stamp is not None and frame.stamp_ns < self._last_stamp:
+            return (f"stamp jumped backwards by {(self._last_stamp - frame.stamp_ns) / 1e9:.3f} s "
+                    "(a looped bag or a clock reset)")
+        if self._last_size is not None and frame.size != self._last_size:
+            return f"image size changed from {self._last_size[1]}x{self._last_size[0]} to {frame.size[1]}x{frame.size[0]}"
+        if self._last_K is not None and not np.allclose(frame.K, self._last_K, rtol=1e-4, atol=1e-6):
+            return "camera intrinsics changed"
+        return None
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._queue or self._calls or self._stopping)
+                calls = list(self._calls)
+                self._calls.clear()
+                item = self._queue.popleft() if self._queue else None
+                if item is None and not calls and self._stopping:
+                    self._cond.notify_all()
+                    return
+                self._busy = True
+                self._cond.notify_all()  # room in the queue for a blocked producer
+            for task in calls:
+                task(self.vo)
+            if item is not None:
+                self._process(item)
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()
+
+    def _process(self, item: FrameItem) -> None:
+        frame = item.frame
+        reason = self._needs_reset(frame)
+        if reason:
+            self._reset(reason)
+        t = time.perf_counter()
+        try:
+            result = self.vo.track(frame)
+        except Exception:  # noqa: BLE001 - an engine failure must not take the node down
+            self.stats["engine_errors"] += 1
+            self._warn(f"engine error on frame {frame.index} (tracker reset):\n{traceback.format_exc(limit=5)}")
+            self._reset("engine error")
+            return
+        self._proc_ms.append(1000 * (time.perf_counter() - t))
+        self._last_stamp, self._last_K, self._last_size = frame.stamp_ns, frame.K, frame.size
+        self.stats["processed"] += 1
+        latency = (time.monotonic_ns() - item.received_ns) / 1e6
+        try:
+            self._on_output(WorkerOutput(item, result, latency, reason))
+        except Exception:  # noqa: BLE001 - a publishing failure is logged, the engine goes on
+            self._warn(f"publishing failed for frame {frame.index}:\n{traceback.format_exc(limit=5)}")
