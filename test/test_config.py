@@ -61,3 +61,12 @@ def test_bad_yaml_names_file(tmp_path):
     p.write_text("vo_node: [unclosed\n")
     with pytest.raises(cfg.ConfigError, match="broken.yaml"):
         cfg.load_yaml(p)
+
+
+def test_rviz_config_shows_the_topics_vo_node_publishes():
+    import yaml
+
+    rviz = yaml.safe_load((REPO / "config" / "vo.rviz").read_text())
+    topics = {d["Topic"]["Value"] for d in rviz["Visualization Manager"]["Displays"] if "Topic" in d}
+    assert {"/vo_node/odometry", "/vo_node/path", "/vo_node/keyframe_depth"} <= topics
+    assert rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == cfg.SginitConfig().frames.odom_frame

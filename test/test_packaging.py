@@ -35,6 +35,7 @@ def test_colcon_build_installs_ros2_run_layout(tmp_path, venv_bin):
     assert (install / "sginit_ros" / "share" / "ament_index" / "resource_index" / "packages" / "sginit_ros").is_file()
     share = install / "sginit_ros" / "share" / "sginit_ros"
     assert (share / "config" / "params.yaml").is_file()
+    assert (share / "config" / "vo.rviz").is_file() and (share / "launch" / "vo.launch.py").is_file()
     assert (share / "launch" / "vo.launch.py").is_file()
     assert (share / "package.xml").is_file()
 

@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""vo_node over real DDS: image -> Odometry latency, throughput, drops and memory, as JSON.
+
+This process plays the camera (a rendered synthetic drive, looped) and the
+viewer; vo_node runs in its own process. Latency is the viewer's receive time
+minus the image stamp (both wall clock, one machine). Rates: the nominal one
+(10 Hz, KITTI) and an overload (2x). Memory: vo_node's RSS sampled through the
+run, reported at 500 frames and at the end (2000 by default), so "flat" can be
+judged. Targets (issue 6) at 192x640: median <= 150 ms at 10 Hz, no drops at
+10 Hz, bounded memory.
+
+  .venv/bin/python bench/ros_latency.py --frames 2000 --rates 10 20
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def run_rate(frames, K, rate: float, n_frames: int, size: str, domain: str) -> dict:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import CameraInfo, Image
+
+    h, w = (int(v) for v in size.split("x"))
+    env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    vo = subprocess.Popen([str(Path(sys.executable).parent / "vo_node"), "--ros-args",
+                           "-p", f"frontend.image_height:={h}", "-p", f"frontend.image_width:={w}",
+                           "-p", "output.trajectory_dir:=" + tempfile.mkdtemp(prefix="sginit_bench_")],
+                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.environ.update(ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    rclpy.init()
+    node = rclpy.create_node("sginit_bench_camera")
+    img_pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    info_pub = node.create_publisher(CameraInfo, "/camera/camera_info", 10)
+    latencies, diag = [], {}
+
+    def on_odom(msg):
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        latencies.append(1000 * (time.time() - stamp))
+
+    def on_diag(arr):
+        for st in arr.status:
+            if st.name.startswith("sginit_ros"):
+                diag.update({kv.key: kv.value for kv in st.values})
+
+    node.create_subscription(Odometry, "/vo_node/odometry", on_odom, 100)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    deadline = time.monotonic() + 30
+    while img_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    info = CameraInfo(height=frames[0].shape[0], width=frames[0].shape[1])
+    info.k = [float(v) for v in K.ravel()]
+    rss = {}
+    t0 = time.monotonic()
+    for k in range(n_frames):
+        while time.monotonic() < t0 + k / rate:
+            rclpy.spin_once(node, timeout_sec=0.001)
+        now = time.time()
+        img = Image(height=info.height, width=info.width, encoding="rgb8", is_bigendian=0, step=info.width * 3)
+        img.header.stamp.sec, img.header.stamp.nanosec = int(now), int((now % 1) * 1e9)
+        img.header.frame_id = "camera"
+        info.header = img.header
+        info_pub.publish(info)
+        img.data = frames[k % len(frames)].tobytes()
+        img_pub.publish(img)
+        if (k + 1) in (100, 500, 1000, n_frames) or (k + 1) % 250 == 0:
+            rss[k + 1] = round(rss_mb(vo.pid), 1)
+    elapsed = time.monotonic() - t0
+    end = time.monotonic() + 10
+    while time.monotonic() < end and len(latencies) + int(diag.get("queue_drops", 0)) < n_frames:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    vo.send_signal(2)
+    try:
+        vo.wait(60)
+    except subprocess.TimeoutExpired:
+        vo.kill()
+    node.destroy_node()
+    rclpy.shutdown()
+    lat = np.array(latencies) if latencies else np.array([np.nan])
+    return {"rate_hz": rate, "frames_sent": n_frames, "odometry_received": len(latencies),
+            "drops": int(diag.get("queue_drops", -1)), "processed_fps": float(diag.get("fps", "nan")),
+            "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
+            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1), "vo_node_rss_mb": rss,
+            "keyframes": int(diag.get("keyframes", -1))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=2000, help="frames streamed per rate")
+    ap.add_argument("--rates", type=float, nargs="+", default=[10.0, 20.0])
+    ap.add_argument("--size", default="192x640")
+    ap.add_argument("--drive-frames", type=int, default=200, help="rendered frames, looped")
+    ap.add_argument("--domain", default="91")
+    args = ap.parse_args()
+    from sginit_ros.data.synthetic import SyntheticSource
+
+    h, w = (int(v) for v in args.size.split("x"))
+    src = SyntheticSource("urban", frames=args.drive_frames, seed=2, size=(h, w))
+    frames = [src[i].image for i in range(len(src))]
+    result = {"size": args.size, "runs": [run_rate(frames, src.K, r, args.frames, args.size, args.domain)
+                                          for r in args.rates]}
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
