@@ -26,7 +26,7 @@ vo_node:
       max_keyframe_gap: 4    # a moving camera gets a keyframe at least every 4 frames
       warmup_keyframes: 8
       window_keyframes: 12   # keyframes optimised together; older ones are frozen
-      edge_radius: 2         # a new keyframe connects to this many previous ones
+      edge_radius: 1         # a new keyframe connects to this many previous ones
       init_edge_radius: 3    # warm-up graph: all pairs |i - j| <= 3
       init_iterations: 8     # update rounds of the warm-up
       update_iterations: 3   # update rounds per new keyframe
@@ -36,6 +36,8 @@ vo_node:
       fb_sigma: 0.5          # forward-backward consistency scale (px)
       photo_sigma: 12.0      # photometric error scale (grey levels)
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
+      keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
+      two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
     init:
       mode: default          # default | sginit
       priors_path: ''        # priors checkpoint (sginit modes)

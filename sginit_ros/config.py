@@ -46,7 +46,8 @@ class FrontendConfig:
     max_keyframe_gap: int = 4  # frames after which a moving camera gets a keyframe anyway
     warmup_keyframes: int = 8
     window_keyframes: int = 12  # keyframes optimised together; older ones are frozen
-    edge_radius: int = 2  # new keyframes connect to this many previous ones, both directions
+    edge_radius: int = 1  # new keyframes connect to this many previous ones, both directions (DIS is
+    # biased low on the larger flows of longer edges: radius 1 scored best on KITTI and urban)
     init_edge_radius: int = 3  # warm-up graph: all pairs |i - j| <= this
     init_iterations: int = 8  # update-operator rounds of the warm-up
     update_iterations: int = 3  # update-operator rounds per new keyframe
@@ -56,6 +57,8 @@ class FrontendConfig:
     fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels
     photo_sigma: float = 12.0  # photometric error scale, grey levels
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
+    keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
+    two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
 
 
 @dataclass

@@ -22,8 +22,9 @@ PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPT
 
 class UpdateOperator(Protocol):
     def targets(self, images: dict[int, np.ndarray], edges: list[tuple[int, int]],
-                induced: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """induced: (E, h, w, 2) BA-grid flow of the current estimate per edge.
+                induced: np.ndarray, hint=None) -> tuple[np.ndarray, np.ndarray]:
+        """induced: (E, h, w, 2) BA-grid flow of the current estimate per edge; hint(i, j):
+        an optional full-resolution flow guess for an edge seen for the first time.
         Returns targets (E, h, w, 2) (BA-grid coordinates in frame j) and weights (E, h, w, 2)."""
 
     def forget(self, keyframe_id: int) -> None:
@@ -62,7 +63,7 @@ class DisFlowOperator:
         for key in [k for k in self._cache if keyframe_id in k]:
             del self._cache[key]
 
-    def targets(self, images, edges, induced):
+    def targets(self, images, edges, induced, hint=None):
         E = len(edges)
         h, w = induced.shape[1:3]
         targets = np.zeros((E, h, w, 2), np.float32)
@@ -81,8 +82,15 @@ class DisFlowOperator:
                 continue
             i, j = edges[e]
             back = index.get((j, i))
-            init_b = induced[back] if back is not None else -induced[e]
-            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], induced[e], init_b)
+            size = images[i].shape[:2]
+            init_f = upsample_flow(induced[e], self.s, size)
+            init_b = upsample_flow(induced[back] if back is not None else -induced[e], self.s, size)
+            guess = hint(i, j) if hint is not None and (i, j) not in self._cache else None
+            if guess is not None:
+                # a first look at this edge: the estimate may be far off, the chained
+                # motion-filter flow is not (DIS from a poor start fails at large motion)
+                init_f, init_b = guess, invert_flow(guess)
+            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], init_f, init_b)
             self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
             targets[e], weights[e] = t_f, w_f
             done.add(e)
@@ -92,10 +100,9 @@ class DisFlowOperator:
                 done.add(back)
         return targets, weights
 
-    def _pair(self, img_i, img_j, induced_ij, induced_ji):
-        size = img_i.shape[:2]
-        f = self.dis.calc(img_i, img_j, upsample_flow(induced_ij, self.s, size))
-        b = self.dis.calc(img_j, img_i, upsample_flow(induced_ji, self.s, size))
+    def _pair(self, img_i, img_j, init_ij, init_ji):
+        f = self.dis.calc(img_i, img_j, np.ascontiguousarray(init_ij, dtype=np.float32))
+        b = self.dis.calc(img_j, img_i, np.ascontiguousarray(init_ji, dtype=np.float32))
         self.flow_calls += 2
         return self._reduce(img_i, img_j, f, b), self._reduce(img_j, img_i, b, f)
 
@@ -116,6 +123,20 @@ def full_grid(h: int, w: int) -> np.ndarray:
     return np.stack([u, v], -1)
 
 
+def compose_flows(f_ab: np.ndarray, f_bc: np.ndarray) -> np.ndarray:
+    """Flow a->c from a->b and b->c (full resolution)."""
+    h, w = f_ab.shape[:2]
+    xy = full_grid(h, w) + f_ab
+    return f_ab + cv2.remap(f_bc, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def invert_flow(f_ab: np.ndarray) -> np.ndarray:
+    """Approximate flow b->a: one fixed-point step of b(y) = -f(y + b(y))."""
+    h, w = f_ab.shape[:2]
+    xy = full_grid(h, w) - f_ab
+    return -cv2.remap(f_ab, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def photometric_check(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray):
     """Where flow a->b lands (xy), |I_a - I_b(xy)| and whether xy lies inside image b."""
     h, w = img_a.shape[:2]
@@ -129,12 +150,17 @@ def photometric_check(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray)
 
 def pool_to_grid(xy_full: np.ndarray, conf: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
     """Full-resolution target coordinates and confidence -> BA-grid targets (in BA-grid
-    pixels) and per-channel weights: confidence-weighted means over each s x s block."""
+    pixels) and per-channel weights.
+
+    The confidence-weighted mean *flow* of each s x s block is added to the block centre:
+    averaging target coordinates instead would move the source point to the confident part
+    of the block while BA projects the centre (a bias of up to (s-1)/2 px)."""
     size = conf.shape
     hb, wb = size[0] // s, size[1] // s
-    coords_ba = (xy_full - (s - 1) / 2.0) / s  # pixel-centre convention of the s-fold downsampling
+    flow = (xy_full - full_grid(*size)) / s
     wsum = cv2.resize(conf, (wb, hb), interpolation=cv2.INTER_AREA)
-    num = cv2.resize(coords_ba * conf[..., None], (wb, hb), interpolation=cv2.INTER_AREA)
-    mean_coords = cv2.resize(coords_ba, (wb, hb), interpolation=cv2.INTER_AREA)
-    target = np.where(wsum[..., None] > 1e-6, num / np.maximum(wsum, 1e-6)[..., None], mean_coords)
+    num = cv2.resize(flow * conf[..., None], (wb, hb), interpolation=cv2.INTER_AREA)
+    mean_flow = cv2.resize(flow, (wb, hb), interpolation=cv2.INTER_AREA)
+    flow_ba = np.where(wsum[..., None] > 1e-6, num / np.maximum(wsum, 1e-6)[..., None], mean_flow)
+    target = full_grid(hb, wb) + flow_ba
     return target.astype(np.float32), np.repeat(wsum[..., None], 2, axis=-1)

@@ -18,9 +18,11 @@ import torch
 from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame, resize_frame
 from sginit_ros.frontend.dba import BAParams, dense_ba
-from sginit_ros.frontend.dis_operator import (DisFlowOperator, DisParams, make_dis, photometric_check,
+from sginit_ros.frontend.dis_operator import (DisFlowOperator, DisParams, compose_flows, invert_flow, make_dis,
+                                              photometric_check,
                                               pool_to_grid)
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
+from sginit_ros.frontend.two_view import relative_pose_from_flow
 from sginit_ros.geometry.camera import scale_intrinsics
 from sginit_ros.geometry.lie import se3_interpolate, se3_inv
 from sginit_ros.geometry.projective import pixel_grid, project_edges
@@ -60,6 +62,7 @@ class Keyframe:
     G: torch.Tensor  # world->camera (map frame of its session)
     disp: torch.Tensor  # (h, w) BA-grid inverse depth
     session: int
+    flow_from_prev: np.ndarray | None = None  # motion-filter flow from the previous keyframe (full res)
 
 
 @dataclass
@@ -128,17 +131,20 @@ class VisualOdometry:
         if self._mf_flow is not None:
             n = self._mf_count
             init = np.ascontiguousarray(self._mf_flow * ((n + 1) / n), dtype=np.float32)
-        flow = self.motion_dis.calc(last.image, image, init)
+        # (a fresh one: OpenCV's DIS object keeps state between calls without an initial flow)
+        dis = self.motion_dis if init is not None else make_dis(self.cfg.motion_filter_preset)
+        flow = dis.calc(last.image, image, init)
         self._mf_flow, self._mf_count = flow, self._mf_count + 1
         motion = float(np.linalg.norm(flow, axis=-1).mean()) / self.s
         # A flow that no longer explains the image means the motion outgrew what DIS can
         # measure from here: that frame needs a keyframe too.
         check = photometric_check(last.image, image, flow)
-        lost_flow = float(np.median(check[1])) > 0.75 * self.cfg.photo_sigma
+        lost_flow = float(np.median(check[1])) > self.cfg.keyframe_photo_error
         # DIS also under-reads large motion in plain images; a moving camera gets a keyframe
         # at least every max_keyframe_gap frames (a static one never does).
         overdue = (self._mf_count >= self.cfg.max_keyframe_gap
                    and motion > 0.25 * self.cfg.motion_threshold)
+        import os
         if motion < self.cfg.motion_threshold and not lost_flow and not overdue:
             T_kf_cam = self._motion_only(last, *check) if self.initialized else np.eye(4)
             self.records.append(_FrameRecord(frame.index, frame.stamp_ns, last.id, False, T_kf_cam))
@@ -146,7 +152,7 @@ class VisualOdometry:
             self._last_pose = pose
             status = Status.TRACKING if self.initialized else Status.INITIALIZING
             return TrackResult(frame.index, frame.stamp_ns, pose, False, status, notes=notes)
-        kf = self._add_keyframe(frame, image)
+        kf = self._add_keyframe(frame, image, flow)
         if not self.initialized and len(self.active) >= self.cfg.warmup_keyframes:
             self._initialize()
         elif self.initialized:
@@ -212,10 +218,12 @@ class VisualOdometry:
         return TrackResult(frame.index, frame.stamp_ns, pose, True, status, kf.disp.numpy().astype(np.float32),
                            notes)
 
-    def _add_keyframe(self, frame: Frame, image: np.ndarray) -> Keyframe:
+    def _add_keyframe(self, frame: Frame, image: np.ndarray, flow_from_prev: np.ndarray | None = None) -> Keyframe:
         history = [self.keyframes[i] for i in self.active]
         G, disp = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
-        kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session)
+        if history and flow_from_prev is not None and self.cfg.two_view_guess:
+            G = self._two_view_guess(history, image, flow_from_prev, G)
+        kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session, flow_from_prev)
         self._next_id += 1
         self.keyframes[kf.id] = kf
         self.active.append(kf.id)
@@ -228,6 +236,7 @@ class VisualOdometry:
         for kid in self.active:
             self.operator.forget(kid)
             self.keyframes[kid].image = None
+            self.keyframes[kid].flow_from_prev = None
         self.session += 1
         self.session_anchor[self.session] = self._last_pose.copy()
         self.active, self.edges = [], []
@@ -253,7 +262,7 @@ class VisualOdometry:
         for _ in range(rounds):
             proj = project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid)
             induced = (proj.coords - grid).numpy().astype(np.float32)
-            targets, weights = self.operator.targets(images, edges, induced)
+            targets, weights = self.operator.targets(images, edges, induced, self._chain_flow)
             tw = torch.from_numpy(weights).double()
             G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed,
                                   self.ba_params)
@@ -264,6 +273,37 @@ class VisualOdometry:
             self.keyframes[k].G = G[n]
             self.keyframes[k].disp = disp[n]
         return valid_share
+
+    def _two_view_guess(self, history, image, flow, G_init: torch.Tensor) -> torch.Tensor:
+        """Rotation and translation direction from the essential matrix of the motion-filter
+        flow; the step length continues the previous step (or a small one at the start)."""
+        last = history[-1]
+        guess = relative_pose_from_flow(last.image, image, flow, self.K_full)
+        if guess is None:
+            return G_init
+        T_new_last = torch.from_numpy(guess[0])
+        if len(history) >= 2:
+            step = float(torch.linalg.norm((last.G @ torch.linalg.inv(history[-2].G))[:3, 3]))
+        else:
+            step = 0.1  # against inverse depth 1: a baseline a tenth of the scene depth
+        T_new_last[:3, 3] *= step
+        return T_new_last @ last.G
+
+    def _chain_flow(self, i: int, j: int) -> np.ndarray | None:
+        """Full-resolution flow from keyframe i to j composed from the motion-filter flows
+        between consecutive active keyframes (None where the chain is incomplete)."""
+        pos = {k: n for n, k in enumerate(self.active)}
+        a, b = pos.get(i), pos.get(j)
+        if a is None or b is None or a == b:
+            return None
+        lo, hi = min(a, b), max(a, b)
+        flow = None
+        for n in range(lo + 1, hi + 1):
+            step = self.keyframes[self.active[n]].flow_from_prev
+            if step is None:
+                return None
+            flow = step if flow is None else compose_flows(flow, step)
+        return flow if a < b else invert_flow(flow)
 
     def _initialize(self) -> None:
         r = self.cfg.init_edge_radius
@@ -281,6 +321,7 @@ class VisualOdometry:
         while len(self.active) > self.cfg.window_keyframes:
             old = self.active.pop(0)
             self.keyframes[old].image = None  # bounded memory: retired keyframes keep pose and depth only
+            self.keyframes[old].flow_from_prev = None
             self.operator.forget(old)
         self.edges = [(i, j) for i, j in self.edges if i in self.active and j in self.active]
         # The two oldest poses stay fixed: they set the gauge and carry the scale forward.

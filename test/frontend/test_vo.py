@@ -24,10 +24,10 @@ def test_short_urban_run_within_bound(urban):
     assert traj.T_world_cam.shape == (len(urban), 4, 4) and np.isfinite(traj.T_world_cam).all()
     assert traj.is_keyframe.sum() >= SMALL.warmup_keyframes
     err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
-    # Stated bound for this short default-init run at 96x320: ATE-dagger under 25% of the
-    # path (measured 16% in this build; a camera that never moves scores ~30%). The
+    # Stated bound for this short default-init run at 96x320: ATE-dagger under 8% of the
+    # path (measured 4.2% in this build; a camera that never moves scores ~30%). The
     # engine's accuracy targets (issue 4) are measured by bench/, not here.
-    assert err["ate_sim3"] < 0.25 * err["path_length_m"], err
+    assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
     frozen = trajectory_errors(urban.gt_poses, np.tile(np.eye(4), (len(urban), 1, 1)) + 1e-9 *
                                np.random.default_rng(0).standard_normal((len(urban), 4, 4)))
     assert err["ate_sim3"] < 0.7 * frozen["ate_sim3"]
