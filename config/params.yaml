@@ -29,7 +29,7 @@ vo_node:
       edge_radius: 1         # a new keyframe connects to this many previous ones
       init_edge_radius: 3    # warm-up graph: all pairs |i - j| <= 3
       init_iterations: 8     # update rounds of the warm-up
-      update_iterations: 3   # update rounds per new keyframe
+      update_iterations: 2   # update rounds per new keyframe
       ba_iterations: 2       # Gauss-Newton iterations per round
       flow_preset: medium    # DIS preset of the update operator
       motion_filter_preset: ultrafast

@@ -50,7 +50,7 @@ class FrontendConfig:
     # biased low on the larger flows of longer edges: radius 1 scored best on KITTI and urban)
     init_edge_radius: int = 3  # warm-up graph: all pairs |i - j| <= this
     init_iterations: int = 8  # update-operator rounds of the warm-up
-    update_iterations: int = 3  # update-operator rounds per new keyframe
+    update_iterations: int = 2  # update-operator rounds per new keyframe (each re-runs DIS from the estimate)
     ba_iterations: int = 2  # Gauss-Newton iterations per round
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
     motion_filter_preset: str = "ultrafast"
