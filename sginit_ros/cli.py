@@ -119,7 +119,9 @@ def _add_run(sub):
     p.add_argument("--camera", default="2", help="KITTI camera index, or l/r for the flat layout")
     p.add_argument("--image-topic", default=None, help="image topic of a bag with several")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--init", default=None, choices=["default", "default_cv", "sginit"],
+    from sginit_ros.config import INIT_MODES
+
+    p.add_argument("--init", default=None, choices=list(INIT_MODES),
                    help="initialisation mode (config init.mode)")
     p.add_argument("--priors", default=None, help="priors checkpoint (sginit modes)")
     p.add_argument("--size", type=_size, default=None, help="working HEIGHTxWIDTH (config frontend.image_*)")

@@ -61,9 +61,15 @@ class FrontendConfig:
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
 
 
+# default: DROID's (constant depth, last pose); default_cv: constant velocity; sginit: priors for
+# every keyframe; sginit_warmup_only: priors for the warm-up only (the paper's recipe);
+# depth_only / pose_only: one half of the priors
+INIT_MODES = ("default", "default_cv", "sginit", "sginit_warmup_only", "depth_only", "pose_only")
+
+
 @dataclass
 class InitConfig:
-    mode: str = "default"  # default | sginit (more arrive with the priors)
+    mode: str = "default"  # one of INIT_MODES
     priors_path: str = ""  # checkpoint file for the priors (sginit modes)
 
 
@@ -102,6 +108,8 @@ class SginitConfig:
                 raise ConfigError(f"frontend.{name} must be ultrafast, fast or medium, got {getattr(fe, name)!r}")
         if fe.window_keyframes < fe.warmup_keyframes:
             raise ConfigError("frontend.window_keyframes must be >= frontend.warmup_keyframes")
+        if self.init.mode not in INIT_MODES:
+            raise ConfigError(f"init.mode must be one of {', '.join(INIT_MODES)}, got {self.init.mode!r}")
         if self.replay_rate < 0:
             raise ConfigError(f"replay_rate must be >= 0, got {self.replay_rate}")
         if len(self.frames.base_from_camera) != 7:

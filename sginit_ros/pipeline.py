@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sginit_ros.config import SginitConfig, dump_yaml
+from sginit_ros.config import INIT_MODES, SginitConfig, dump_yaml
 from sginit_ros.data.frame import DataError
 from sginit_ros.data.trajectory_io import write_kitti_poses, write_tum
 
@@ -46,20 +46,40 @@ def prepare_output(out: Path, force: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
-def build_vo(cfg: SginitConfig):
+PRIOR_MODES = {  # mode -> SGInit arguments (paper Tables I, IV, V)
+    "sginit": dict(use_depth=True, use_pose=True),
+    "sginit_warmup_only": dict(use_depth=True, use_pose=True, warmup_only=True),
+    "depth_only": dict(use_depth=True, use_pose=False),
+    "pose_only": dict(use_depth=False, use_pose=True),
+}
+
+
+def load_priors(cfg: SginitConfig):
+    from sginit_ros.priors.api import Priors
+
+    if not cfg.init.priors_path:
+        raise DataError(f"init mode {cfg.init.mode!r} needs a priors checkpoint: pass --priors CKPT "
+                        "(config init.priors_path)")
+    return Priors.from_file(cfg.init.priors_path, cfg.device)
+
+
+def build_vo(cfg: SginitConfig, priors=None):
     """The VisualOdometry a configuration describes (shared by `sginit run` and vo_node)."""
+    from sginit_ros.frontend.initializers import DefaultInit, SGInit
     from sginit_ros.frontend.vo import VisualOdometry
 
-    if cfg.init.mode not in ("default", "default_cv"):
-        raise DataError(f"init mode {cfg.init.mode!r} needs the priors, which are not in this build "
-                        "(available: default, default_cv)")
-    from sginit_ros.frontend.initializers import DefaultInit
-
-    return VisualOdometry(cfg.frontend, DefaultInit(constant_velocity=cfg.init.mode == "default_cv"))
+    mode = cfg.init.mode
+    if mode in ("default", "default_cv"):
+        return VisualOdometry(cfg.frontend, DefaultInit(constant_velocity=mode == "default_cv"))
+    if mode in PRIOR_MODES:
+        init = SGInit(priors if priors is not None else load_priors(cfg), **PRIOR_MODES[mode])
+        init.name = mode
+        return VisualOdometry(cfg.frontend, init)
+    raise DataError(f"unknown init mode {mode!r} (available: {', '.join(INIT_MODES)})")
 
 
 def run_vo(source, cfg: SginitConfig, progress=None):
-    vo = build_vo(cfg)
+    vo = build_vo(cfg)  # a bad mode or checkpoint fails here, before any frame
     frame_ms = []
     statuses = {}
     for frame in source:

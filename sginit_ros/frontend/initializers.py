@@ -1,6 +1,9 @@
 """Initial values for new keyframes. `DefaultInit` is DROID-SLAM's default:
 constant inverse depth during warm-up (the median of recent keyframes after
-it) and the last keyframe's pose. The SG-Init initializer (priors) plugs in here."""
+it) and the last keyframe's pose. `SGInit` takes them from the priors
+(paper III-B): DepthNet's inverse depth and PoseNet's relative pose chained
+from the previous keyframe, for the warm-up (Eq. 6, b = 0) and, unless
+warmup_only, for every later keyframe."""
 from __future__ import annotations
 
 from typing import Protocol
@@ -17,6 +20,7 @@ class Initializer(Protocol):
 
 class DefaultInit:
     name = "default"
+    provides_pose = False  # the frontend may replace its pose with a two-view estimate
 
     def __init__(self, constant_velocity: bool = False):
         self.constant_velocity = constant_velocity
@@ -35,4 +39,35 @@ class DefaultInit:
             disp = torch.full(shape, float(recent.median()), dtype=torch.float64)
         else:
             disp = torch.ones(shape, dtype=torch.float64)
+        return G, disp
+
+
+class SGInit:
+    """Priors-based initial values. The map takes the priors' scale from the warm-up on;
+    with use_depth=False or use_pose=False one half comes from DefaultInit (the paper's
+    depth-only / pose-only ablations)."""
+
+    def __init__(self, priors, use_depth: bool = True, use_pose: bool = True, warmup_only: bool = False):
+        self.priors = priors
+        self.use_depth, self.use_pose, self.warmup_only = use_depth, use_pose, warmup_only
+        self.fallback = DefaultInit()
+        self.name = "sginit"
+
+    @property
+    def provides_pose(self) -> bool:
+        return self.use_pose
+
+    def prior_inv_depth(self, image, shape) -> torch.Tensor:
+        return self.priors.inv_depth(image, size=shape)[0, 0].double().cpu()
+
+    def keyframe(self, image, history, shape, initialized):
+        G, disp = self.fallback.keyframe(image, history, shape, initialized)
+        if self.warmup_only and initialized:
+            return G, disp
+        if self.use_depth:
+            disp = self.prior_inv_depth(image, shape)
+        if self.use_pose and history and history[-1].image is not None:
+            last = history[-1]
+            T_last_new = self.priors.relative_pose(last.image, image)[0].cpu()
+            G = torch.linalg.inv(T_last_new) @ last.G  # world->new = (new<-last)(last<-world)
         return G, disp

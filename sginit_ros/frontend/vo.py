@@ -221,7 +221,8 @@ class VisualOdometry:
     def _add_keyframe(self, frame: Frame, image: np.ndarray, flow_from_prev: np.ndarray | None = None) -> Keyframe:
         history = [self.keyframes[i] for i in self.active]
         G, disp = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
-        if history and flow_from_prev is not None and self.cfg.two_view_guess:
+        if history and flow_from_prev is not None and self.cfg.two_view_guess \
+                and not getattr(self.initializer, "provides_pose", False):
             G = self._two_view_guess(history, image, flow_from_prev, G)
         kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session, flow_from_prev)
         self._next_id += 1

@@ -89,7 +89,10 @@ def _make_node_class():
         def __init__(self, **kwargs):
             super().__init__("vo_node", **kwargs)
             self.cfg: SginitConfig = declare_config(self)
-            build_vo(self.cfg)  # fail now, with the config error, not in the worker
+            from sginit_ros.pipeline import PRIOR_MODES, load_priors
+
+            self.priors = load_priors(self.cfg) if self.cfg.init.mode in PRIOR_MODES else None  # once, not per reset
+            build_vo(self.cfg, self.priors)  # fail now, with the config error, not in the worker
             self.done = threading.Event()  # set when a replay has ended
             self.counts = {"images": 0, "waiting_for_camera_info": 0, "malformed": 0, "frames": 0}
             self.K = None
@@ -105,7 +108,7 @@ def _make_node_class():
                 self.recorder = OutputBag(self.cfg.record_out)
             self.outputs = OutputPublisher(self, self.cfg, self.recorder)
             replay = bool(self.cfg.replay_bag)
-            self.worker = VoWorker(lambda: build_vo(self.cfg), self._on_output, self.get_logger().warning,
+            self.worker = VoWorker(lambda: build_vo(self.cfg, self.priors), self._on_output, self.get_logger().warning,
                                    live=not (replay and self.cfg.replay_rate == 0),
                                    queue_size=self.cfg.input.queue_size)
             services = MutuallyExclusiveCallbackGroup()  # its own executor thread: waits never stall images

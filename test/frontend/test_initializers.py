@@ -1,0 +1,48 @@
+"""SG-Init modes build from a priors checkpoint and start keyframes from the priors."""
+import numpy as np
+import pytest
+import torch
+
+from sginit_ros.config import INIT_MODES, SginitConfig, from_flat
+from sginit_ros.data.frame import DataError
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.pipeline import PRIOR_MODES, build_vo
+from sginit_ros.priors.api import Priors
+from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
+
+
+@pytest.fixture(scope="module")
+def priors():
+    torch.manual_seed(0)
+    return Priors(new_checkpoint(PriorsMeta(height=64, width=192)))
+
+
+def _cfg(mode, path=""):
+    return from_flat({"init.mode": mode, "init.priors_path": path, "frontend.image_height": 96,
+                      "frontend.image_width": 320, "frontend.warmup_keyframes": 3,
+                      "frontend.window_keyframes": 4}, base=SginitConfig())
+
+
+def test_prior_modes_need_a_checkpoint_and_unknown_modes_are_rejected():
+    assert set(PRIOR_MODES) <= set(INIT_MODES)
+    with pytest.raises(DataError, match="needs a priors checkpoint"):
+        build_vo(_cfg("sginit"))
+    with pytest.raises(Exception, match="init.mode"):
+        _cfg("magic")
+
+
+@pytest.mark.parametrize("mode", sorted(PRIOR_MODES))
+def test_keyframes_start_from_the_priors(mode, priors):
+    src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
+    vo = build_vo(_cfg(mode), priors)
+    first = vo.track(src[0])
+    # the engine hands the priors its grey working image
+    expected = priors.inv_depth(vo.keyframes[0].image, size=vo.grid_hw)[0, 0].double().numpy()
+    if PRIOR_MODES[mode]["use_depth"]:
+        assert np.allclose(vo.keyframes[0].disp.numpy(), expected, atol=1e-6)
+    else:
+        assert np.allclose(vo.keyframes[0].disp.numpy(), 1.0)
+    for f in list(src)[1:]:
+        r = vo.track(f)
+        assert np.isfinite(r.T_world_cam).all()
+    assert first.is_keyframe and len(vo.finish().T_world_cam) == len(src)
