@@ -39,7 +39,7 @@ vo_node:
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
     init:
-      mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only
+      mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (sginit modes)
     output:
       path_max_length: 1024

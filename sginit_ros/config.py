@@ -63,8 +63,8 @@ class FrontendConfig:
 
 # default: DROID's (constant depth, last pose); default_cv: constant velocity; sginit: priors for
 # every keyframe; sginit_warmup_only: priors for the warm-up only (the paper's recipe);
-# depth_only / pose_only: one half of the priors
-INIT_MODES = ("default", "default_cv", "sginit", "sginit_warmup_only", "depth_only", "pose_only")
+# depth_only / pose_only: one half of the priors; posenet_only: the PoseNet chain without BA
+INIT_MODES = ("default", "default_cv", "sginit", "sginit_warmup_only", "depth_only", "pose_only", "posenet_only")
 
 
 @dataclass

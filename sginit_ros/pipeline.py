@@ -75,6 +75,11 @@ def build_vo(cfg: SginitConfig, priors=None):
         init = SGInit(priors if priors is not None else load_priors(cfg), **PRIOR_MODES[mode])
         init.name = mode
         return VisualOdometry(cfg.frontend, init)
+    if mode == "posenet_only":
+        from sginit_ros.frontend.posenet_odometry import PoseNetOdometry
+
+        return PoseNetOdometry(priors if priors is not None else load_priors(cfg),
+                               (cfg.frontend.image_height, cfg.frontend.image_width))
     raise DataError(f"unknown init mode {mode!r} (available: {', '.join(INIT_MODES)})")
 
 

@@ -91,7 +91,8 @@ def _make_node_class():
             self.cfg: SginitConfig = declare_config(self)
             from sginit_ros.pipeline import PRIOR_MODES, load_priors
 
-            self.priors = load_priors(self.cfg) if self.cfg.init.mode in PRIOR_MODES else None  # once, not per reset
+            needs_priors = self.cfg.init.mode in PRIOR_MODES or self.cfg.init.mode == "posenet_only"
+            self.priors = load_priors(self.cfg) if needs_priors else None  # loaded once, not per reset
             build_vo(self.cfg, self.priors)  # fail now, with the config error, not in the worker
             self.done = threading.Event()  # set when a replay has ended
             self.counts = {"images": 0, "waiting_for_camera_info": 0, "malformed": 0, "frames": 0}

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from sginit_ros.config import INIT_MODES, SginitConfig, from_flat
-from sginit_ros.data.frame import DataError
+from sginit_ros.data.frame import DataError, resize_frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.pipeline import PRIOR_MODES, build_vo
 from sginit_ros.priors.api import Priors
@@ -46,3 +46,13 @@ def test_keyframes_start_from_the_priors(mode, priors):
         r = vo.track(f)
         assert np.isfinite(r.T_world_cam).all()
     assert first.is_keyframe and len(vo.finish().T_world_cam) == len(src)
+
+
+def test_posenet_only_chains_every_frame(priors):
+    src = SyntheticSource("urban", frames=5, seed=7, size=(96, 320))
+    odo = build_vo(_cfg("posenet_only"), priors)
+    poses = [odo.track(f).T_world_cam for f in src]
+    traj = odo.finish()
+    assert np.allclose(poses[0], np.eye(4)) and traj.T_world_cam.shape == (5, 4, 4)
+    step = priors.relative_pose(resize_frame(src[1], (96, 320)).image, resize_frame(src[2], (96, 320)).image)[0].numpy()
+    assert np.allclose(np.linalg.inv(poses[1]) @ poses[2], step, atol=1e-5)
