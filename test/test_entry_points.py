@@ -11,7 +11,8 @@ def test_help(venv_bin, script):
     assert "usage" in out.stdout.lower()
 
 
-@pytest.mark.parametrize("sub", ["synth", "kitti2bag", "demo"])
+@pytest.mark.parametrize("sub", ["synth", "kitti2bag", "run", "eval", "demo", "train", "eval-depth", "zero-shot-sim",
+                                 "import-priors"])
 def test_subcommand_help(venv_bin, sub):
     out = subprocess.run([str(venv_bin / "sginit"), sub, "--help"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -44,3 +45,17 @@ def test_sginit_without_command_fails(venv_bin):
     out = subprocess.run([str(venv_bin / "sginit")], capture_output=True, text=True, timeout=60)
     assert out.returncode != 0
     assert "COMMAND" in out.stderr or "required" in out.stderr
+
+
+def test_run_with_a_prior_mode_and_no_checkpoint_fails_clearly(venv_bin, tmp_path, kitti_seq_a):
+    out = subprocess.run([str(venv_bin / "sginit"), "run", "--input", str(kitti_seq_a), "--out", str(tmp_path / "o"),
+                          "--init", "sginit"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "priors checkpoint" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_vo_node_with_an_unreadable_priors_file_fails_clearly(venv_bin, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    out = subprocess.run([str(venv_bin / "vo_node"), "--ros-args", "-p", "init.mode:=sginit", "-p",
+                          f"init.priors_path:={bad}"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "bad.pt" in out.stderr and "Traceback" not in out.stderr
