@@ -56,6 +56,7 @@ class FrontendConfig:
     motion_filter_preset: str = "ultrafast"
     fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels
     photo_sigma: float = 12.0  # photometric error scale, grey levels
+    flow_recompute_px: float = 0.25  # an edge's flow is recomputed when its induced flow moved this much (BA px)
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)

@@ -174,22 +174,36 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
         bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
     Ei = torch.einsum("enck,enc->enk", WJi, Jd)
     Ej = torch.einsum("enck,enc->enk", WJj, Jd)
-    Ecols = torch.zeros(N, n, M, 6, dtype=dt)
+    # Pose-depth coupling per depth map k: only the poses of the edges leaving k touch it,
+    # so E is kept as a few (n, 6) blocks per keyframe instead of a dense (N, n, 6M) array.
+    blocks: dict[int, dict[int, torch.Tensor]] = {}
     for e in range(E):
         k, a, b = int(ii[e]), int(vi[e]), int(vj[e])
-        if a >= 0:
-            Ecols[k, :, a] += Ei[e]
-        if b >= 0:
-            Ecols[k, :, b] += Ej[e]
-    Ecols = Ecols.reshape(N, n, 6 * M)
+        per_k = blocks.setdefault(k, {})
+        for var, blk in ((a, Ei[e]), (b, Ej[e])):
+            if var >= 0:
+                per_k[var] = per_k[var] + blk if var in per_k else blk
     Cinv = 1.0 / C
     if M:
-        S = H - torch.einsum("knm,kn,knl->ml", Ecols, Cinv, Ecols)
-        rhs = g - torch.einsum("knm,kn->m", Ecols, Cinv * bz)
-        dxi = _solve(S, rhs, lm, params.ep)
+        S = H.reshape(M, 6, M, 6).clone()
+        rhs = g.reshape(M, 6).clone()
+        for k, per_k in blocks.items():
+            ck, wk = Cinv[k], Cinv[k] * bz[k]
+            items = list(per_k.items())
+            for p, Bp in items:
+                rhs[p] -= Bp.T @ wk
+                CBp = Bp * ck[:, None]
+                for q, Bq in items:
+                    S[p, :, q, :] -= CBp.T @ Bq
+        dxi = _solve(S.reshape(6 * M, 6 * M), rhs.reshape(6 * M), lm, params.ep)
         if dxi is None:
             return None
-        dd = Cinv * (bz - Ecols @ dxi)
+        x = dxi.reshape(M, 6)
+        ex = torch.zeros(N, n, dtype=dt)
+        for k, per_k in blocks.items():
+            for p, Bp in per_k.items():
+                ex[k] += Bp @ x[p]
+        dd = Cinv * (bz - ex)
     else:
         dxi = torch.zeros(0, dtype=dt)
         dd = Cinv * bz

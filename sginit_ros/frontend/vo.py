@@ -91,7 +91,7 @@ class VisualOdometry:
     def reset(self) -> None:
         """Forget everything (a new recording or camera)."""
         self.operator = self._operator_arg or DisFlowOperator(
-            self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma))
+            self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma, self.cfg.flow_recompute_px))
         self.keyframes: dict[int, Keyframe] = {}
         self.active: list[int] = []
         self.edges: list[tuple[int, int]] = []
