@@ -57,6 +57,18 @@ class SGInit:
     def provides_pose(self) -> bool:
         return self.use_pose
 
+    def flow_guess(self, last, image, K_ba: torch.Tensor):
+        """BA-grid flow from keyframe `last` to a new frame that PoseNet's motion and the
+        keyframe's depth induce (a start for the motion filter's DIS), or None."""
+        if not self.use_pose or last.image is None:
+            return None
+        from sginit_ros.geometry.projective import induced_flow
+
+        T_last_new = self.priors.relative_pose(last.image, image)[0].cpu()
+        G_new = torch.linalg.inv(T_last_new) @ last.G
+        flow = induced_flow(last.G[None], G_new[None], last.disp[None], K_ba)[0]
+        return flow.numpy().astype("float32")
+
     def prior_inv_depth(self, image, shape) -> torch.Tensor:
         return self.priors.inv_depth(image, size=shape)[0, 0].double().cpu()
 

@@ -19,8 +19,7 @@ from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame, resize_frame
 from sginit_ros.frontend.dba import BAParams, dense_ba
 from sginit_ros.frontend.dis_operator import (DisFlowOperator, DisParams, compose_flows, invert_flow, make_dis,
-                                              photometric_check,
-                                              pool_to_grid)
+                                              photometric_check, pool_to_grid, upsample_flow)
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.two_view import relative_pose_from_flow
 from sginit_ros.geometry.camera import scale_intrinsics
@@ -131,6 +130,12 @@ class VisualOdometry:
         if self._mf_flow is not None:
             n = self._mf_count
             init = np.ascontiguousarray(self._mf_flow * ((n + 1) / n), dtype=np.float32)
+        elif self.initialized and hasattr(self.initializer, "flow_guess"):
+            # the priors' motion and depth give the first frame after a keyframe its flow
+            # too, so large motion is not under-read (issue: SG-Init motion filter)
+            guess = self.initializer.flow_guess(last, image, self.K_ba)
+            if guess is not None:
+                init = np.ascontiguousarray(upsample_flow(guess, self.s, image.shape[:2]), dtype=np.float32)
         # (a fresh one: OpenCV's DIS object keeps state between calls without an initial flow)
         dis = self.motion_dis if init is not None else make_dis(self.cfg.motion_filter_preset)
         flow = dis.calc(last.image, image, init)

@@ -56,3 +56,15 @@ def test_posenet_only_chains_every_frame(priors):
     assert np.allclose(poses[0], np.eye(4)) and traj.T_world_cam.shape == (5, 4, 4)
     step = priors.relative_pose(resize_frame(src[1], (96, 320)).image, resize_frame(src[2], (96, 320)).image)[0].numpy()
     assert np.allclose(np.linalg.inv(poses[1]) @ poses[2], step, atol=1e-5)
+
+
+def test_sginit_motion_filter_starts_from_the_prior_induced_flow(priors):
+    src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
+    vo = build_vo(_cfg("sginit"), priors)
+    calls = []
+    original = vo.initializer.flow_guess
+    vo.initializer.flow_guess = lambda *a: calls.append(1) or original(*a)
+    for f in src:
+        vo.track(f)
+    assert vo.initialized and calls, "the motion filter never asked the priors for a flow guess"
+    assert original(vo.keyframes[vo.active[-1]], vo.keyframes[vo.active[-1]].image, vo.K_ba).shape == (*vo.grid_hw, 2)
