@@ -3,7 +3,8 @@ embedded held-out synthetic drive (no arguments, no downloads).
 
 render (KITTI layout) -> kitti2bag (rosbag2/MCAP) -> BagSource read-back
 checked against the folder -> photometric check of the ground truth -> previews
--> the VO (default initialisation) on the bag, with trajectory files, plot and ATE.
+-> the VO on the bag with the default initialisation and, with the shipped demo
+priors, with SG-Init: trajectory files, plots and an ATE table.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from sginit_ros.eval.photometric import perturbation, warp_error
 
 DEMO_PRESET = "turns"  # starts with a sharp turn at speed: the case SG-Init is for
 DEMO_SEED = 9001  # held out: no benchmark or training uses it
+DEMO_PRIORS = Path(__file__).resolve().parent / "models" / "demo_priors.pt"
 
 
 @contextmanager
@@ -105,12 +107,23 @@ def _write_preview(folder: KittiOdometry, out: Path) -> Path:
     return path
 
 
-def _run_vo(run: Path, progress_factory, frames: int) -> dict:
-    from sginit_ros.config import SginitConfig
+def _run_vo(run: Path, progress_factory, frames: int, mode: str) -> dict:
+    from sginit_ros.config import SginitConfig, from_flat
     from sginit_ros.pipeline import run_pipeline
 
-    with progress_factory(frames, "vo (default init)") as step, BagSource(run / "drive_bag") as bag:
-        return run_pipeline(bag, run / "vo_default", SginitConfig(), progress=step)
+    cfg = from_flat({"init.mode": mode, "init.priors_path": str(DEMO_PRIORS) if mode != "default" else ""},
+                    base=SginitConfig())
+    with progress_factory(frames, f"vo ({mode})") as step, BagSource(run / "drive_bag") as bag:
+        return run_pipeline(bag, run / f"vo_{mode}", cfg, progress=step)
+
+
+def _table(runs: dict) -> str:
+    rows = ["| init | ATE (m) | ATE-dagger (m) | keyframes | fps |", "|---|---|---|---|---|"]
+    for mode, r in runs.items():
+        m = r.get("metrics", {})
+        rows.append(f"| {mode} | {m.get('ate', float('nan')):.3f} | {m.get('ate_sim3', float('nan')):.3f} | "
+                    f"{r['keyframes']} | {r['fps']} |")
+    return "\n".join(rows)
 
 
 def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
@@ -130,7 +143,10 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
         round_trip = _check_round_trip(folder, bag)
     photometric = _photometric(folder, list(range(0, frames - 1, max(1, frames // 6))))
     preview = _write_preview(folder, run)
-    vo = _run_vo(run, progress_factory, frames)
+    modes = ["default"] + (["sginit"] if DEMO_PRIORS.is_file() else [])
+    runs = {mode: _run_vo(run, progress_factory, frames, mode) for mode in modes}
+    table = _table(runs)
+    (run / "ate_table.md").write_text(table + "\n")
     return {
         "output": str(run),
         "drive": {"preset": DEMO_PRESET, "seed": DEMO_SEED, "frames": frames,
@@ -139,7 +155,8 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
         "bag_round_trip": round_trip,
         "ground_truth_photometric_check": photometric,
         "preview_png": str(preview),
-        "vo_default_init": vo,
+        "vo": runs,
+        "ate_table": table,
         "seconds": round(time.perf_counter() - t0, 1),
-        "note": "default (DROID-style) initialisation only: the priors and SG-Init are not in this build yet",
+        "note": None if DEMO_PRIORS.is_file() else f"no demo priors at {DEMO_PRIORS}: default initialisation only",
     }

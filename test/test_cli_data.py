@@ -1,6 +1,7 @@
 """`sginit synth` and `sginit kitti2bag` as users run them."""
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -92,3 +93,16 @@ def test_run_on_a_bag_writes_every_output(synth_dir, venv_bin, tmp_path):
     assert again.returncode == 2 and "--force" in again.stderr
     sginit = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "r2"), "--init", "sginit")
     assert sginit.returncode == 2 and "priors" in sginit.stderr
+
+
+@pytest.mark.slow
+def test_demo_writes_its_outputs(venv_bin, tmp_path):
+    out = subprocess.run([str(venv_bin / "sginit"), "demo", "--frames", "20", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=400)
+    assert out.returncode == 0, out.stderr[-2000:]
+    summary = json.loads(out.stdout)
+    run = Path(summary["output"])
+    assert summary["bag_round_trip"]["ok"]
+    for name in ("preview.png", "ate_table.md", "vo_default/trajectory.png", "vo_default/trajectory_tum.txt"):
+        assert (run / name).is_file(), name
+    assert "default" in summary["ate_table"]
