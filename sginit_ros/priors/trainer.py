@@ -99,9 +99,10 @@ class PriorsModel(nn.Module):
         return out
 
 
-def augment(images: torch.Tensor, K: torch.Tensor, cfg: TrainConfig, gen: torch.Generator):
-    """Flip (images and principal point) for the loss and the networks; colour
-    jitter and occasional grey only for what the networks see."""
+def augment(images: torch.Tensor, K: torch.Tensor, cfg: TrainConfig, gen: torch.Generator,
+            pseudo: torch.Tensor | None = None):
+    """Flip (images, principal point and pseudo-depth alike) for the loss and the
+    networks; colour jitter and occasional grey only for what the networks see."""
     b = images.shape[0]
     if cfg.flip:
         flip = torch.rand(b, generator=gen) < 0.5
@@ -110,6 +111,9 @@ def augment(images: torch.Tensor, K: torch.Tensor, cfg: TrainConfig, gen: torch.
             K = K.clone()
             images[flip] = images[flip].flip(-1)
             K[flip, 0, 2] = images.shape[-1] - 1 - K[flip, 0, 2]
+            if pseudo is not None:  # guidance must be mirrored with its image
+                pseudo = pseudo.clone()
+                pseudo[flip] = pseudo[flip].flip(-1)
     net = images
     if cfg.jitter:
         r = lambda lo, hi: lo + (hi - lo) * torch.rand(b, 1, 1, 1, 1, generator=gen)  # noqa: E731
@@ -120,7 +124,7 @@ def augment(images: torch.Tensor, K: torch.Tensor, cfg: TrainConfig, gen: torch.
         net = (net - grey) * r(0.8, 1.2) + grey  # saturation
         make_grey = (torch.rand(b, generator=gen) < 0.2).view(b, 1, 1, 1, 1)
         net = torch.where(make_grey, net.mean(2, keepdim=True).expand_as(net), net).clamp(0, 1)
-    return images, K, net
+    return images, K, net, pseudo
 
 
 def _distributed() -> tuple[int, int, int]:
@@ -217,8 +221,7 @@ def train(cfg: TrainConfig, log=print) -> dict:
             for batch in loader:
                 if step >= total_steps:
                     break
-                images, K, net = augment(batch["images"], batch["K"], cfg, gen)
-                pseudo = batch.get("pseudo")
+                images, K, net, pseudo = augment(batch["images"], batch["K"], cfg, gen, batch.get("pseudo"))
                 losses = ddp_model(images.to(device), K.to(device), net.to(device),
                                    None if pseudo is None else pseudo.to(device))
                 if not torch.isfinite(losses["loss"]):

@@ -72,3 +72,19 @@ def test_ddp_two_cpu_processes_agree_on_weights(tiny_synth, tmp_path):
     assert set(sums) == {"0", "1"}, proc.stderr[-2000:]
     assert sums["0"] == sums["1"]
     assert load_checkpoint(out).meta.step == 3
+
+
+def test_flip_mirrors_images_intrinsics_and_pseudo_depth_together():
+    import torch
+
+    from sginit_ros.priors.trainer import augment
+
+    images = torch.rand(8, 3, 3, 4, 6)
+    pseudo = images[:, 1, :1].clone()  # pseudo-depth laid out like the target image
+    K = torch.tensor([[5.0, 0, 2.0], [0, 5.0, 1.5], [0, 0, 1]]).expand(8, 3, 3).clone()
+    cfg = TrainConfig(jitter=False, flip=True)
+    out, K2, _, p2 = augment(images, K, cfg, torch.Generator().manual_seed(1), pseudo)
+    flipped = K2[:, 0, 2] != K[:, 0, 2]
+    assert flipped.any() and (~flipped).any()
+    assert torch.equal(p2, out[:, 1, :1])  # still aligned with its image
+    assert torch.allclose(K2[flipped, 0, 2], 6 - 1 - K[flipped, 0, 2])
