@@ -14,16 +14,37 @@ from sginit_ros.priors.zero_shot import PseudoDepthFolder, write_simulated
 from sginit_ros.data.kitti import KittiOdometry
 
 
+def _fixed_batch_photo(ckpt, sequence_root, seed=5):
+    """Photometric loss of the given networks on a fixed batch (no augmentation)."""
+    import torch
+
+    from sginit_ros.priors.dataset import TripletDataset, load_sequence
+    from sginit_ros.priors.trainer import PriorsModel
+
+    data = TripletDataset([load_sequence(str(sequence_root), (64, 192))])
+    batch = torch.utils.data.default_collate([data[i] for i in range(0, len(data), 2)])
+    model = PriorsModel(ckpt, TrainConfig()).train()  # batch statistics, as in training
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        return float(model(batch["images"], batch["K"], batch["images"])["photo"])
+
+
 def test_loss_falls_over_30_steps_and_resume_continues(tiny_synth, tmp_path):
+    import torch
+
+    from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
+
     out = tmp_path / "p.pt"
     # the drive six times over: 30 steps are one epoch, so one checkpoint write
     cfg = TrainConfig(inputs=[str(tiny_synth)] * 6, out=str(out), size=(64, 192), epochs=100, max_steps=30, batch=2,
                       lr=5e-4, jitter=False, flip=False, seed=3)
+    torch.manual_seed(cfg.seed)  # the trainer's own start: same seed, same initial weights
+    before = _fixed_batch_photo(new_checkpoint(PriorsMeta(height=64, width=192)), tiny_synth)
     summary = train(cfg, log=lambda m: None)
     rows = list(csv.DictReader(open(tmp_path / "p.csv")))
     assert len(rows) == 30 and summary["steps"] == 30
-    photo = np.array([float(r["photo"]) for r in rows])
-    assert photo[-8:].mean() < 0.9 * photo[:3].mean(), photo.round(4).tolist()
+    after = _fixed_batch_photo(load_checkpoint(out), tiny_synth)
+    assert after < 0.9 * before, (before, after)
     ckpt = load_checkpoint(out)
     assert ckpt.meta.step == 30 and ckpt.meta.train_config["lr"] == 5e-4
     # the same output again needs --force; resuming continues the step count

@@ -54,7 +54,8 @@ def test_viewer_in_another_namespace_receives_odometry(two_hosts, tmp_path, venv
                                "/vo_node/odometry", "25"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
     node = subprocess.Popen([*netns, ns_a, str(venv_bin / "vo_node"), "--ros-args", "-p",
-                             "frontend.image_height:=96", "-p", "frontend.image_width:=320"],
+                             "frontend.image_height:=96", "-p", "frontend.image_width:=320",
+                             "-p", f"output.trajectory_dir:={tmp_path / 'traj'}"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     cam = subprocess.Popen([*netns, ns_a, sys.executable, str(HELPERS / "stream_frames.py"), "--root", str(drive),
                             "--start-delay", "4"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -28,14 +28,15 @@ def _diag_values(arr):
     return None
 
 
-def test_images_wait_for_camera_info_and_malformed_are_counted(ros_context, venv_bin):
+def test_images_wait_for_camera_info_and_malformed_are_counted(ros_context, venv_bin, tmp_path):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import CameraInfo, Image
 
     proc = subprocess.Popen([str(venv_bin / "vo_node"), "--ros-args", "-p", "input.image_topic:=/t/image",
-                             "-p", "input.camera_info_topic:=/t/camera_info"],
+                             "-p", "input.camera_info_topic:=/t/camera_info",
+                             "-p", f"output.trajectory_dir:={tmp_path}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         node = rclpy.create_node("sginit_camera_probe", context=ros_context)

@@ -89,11 +89,15 @@ def test_live_stream_outputs_and_services(ros_context, venv_bin, drive, tmp_path
 
         spin_until(node, settled, 30.0)
         assert len(got["odom"]) >= 20, f"odometry: {len(got['odom'])}"
-        # every image the node received is accounted for: published, dropped, or waited on camera_info
-        assert spin_until(node, lambda: got["diag"] and got["diag"][-1].get("odometry_published") == len(got["odom"]),
-                          10.0)
+        # every image the node received is accounted for, once the queue is empty: published,
+        # dropped, or waited on camera_info
+        def accounted():
+            d = got["diag"][-1] if got["diag"] else {}
+            return bool(d) and d["queued"] == 0 and d["odometry_published"] == len(got["odom"]) and \
+                d["images"] == d["odometry_published"] + d["queue_drops"] + d["waiting_for_camera_info"]
+
+        assert spin_until(node, accounted, 60.0), got["diag"][-1] if got["diag"] else "no diagnostics"
         d = got["diag"][-1]
-        assert d["images"] == d["odometry_published"] + d["queue_drops"] + d["waiting_for_camera_info"], d
         assert d["images"] >= 20 and d["malformed"] == 0  # best-effort QoS may lose a few under load
         n_before = len(got["odom"])
 
