@@ -131,8 +131,8 @@ class VisualOdometry:
             n = self._mf_count
             init = np.ascontiguousarray(self._mf_flow * ((n + 1) / n), dtype=np.float32)
         elif self.initialized and hasattr(self.initializer, "flow_guess"):
-            # the priors' motion and depth give the first frame after a keyframe its flow
-            # too, so large motion is not under-read (issue: SG-Init motion filter)
+            # the priors' motion and depth give the first frame after a keyframe a start
+            # too, so large motion is not under-read by DIS from zero
             guess = self.initializer.flow_guess(last, image, self.K_ba)
             if guess is not None:
                 init = np.ascontiguousarray(upsample_flow(guess, self.s, image.shape[:2]), dtype=np.float32)
@@ -149,7 +149,6 @@ class VisualOdometry:
         # at least every max_keyframe_gap frames (a static one never does).
         overdue = (self._mf_count >= self.cfg.max_keyframe_gap
                    and motion > 0.25 * self.cfg.motion_threshold)
-        import os
         if motion < self.cfg.motion_threshold and not lost_flow and not overdue:
             T_kf_cam = self._motion_only(last, *check) if self.initialized else np.eye(4)
             self.records.append(_FrameRecord(frame.index, frame.stamp_ns, last.id, False, T_kf_cam))
