@@ -151,8 +151,8 @@ def _make_node_class():
             self.create_timer(0.2, self._check_replay_end)
 
         def _check_replay_end(self):
-            if self.replay.finished.is_set() and not self.done.is_set():
-                self.worker.wait_idle(timeout=0.0) and self.done.set()
+            if self.replay.finished.is_set() and not self.done.is_set() and self.worker.wait_idle(timeout=0.0):
+                self.done.set()  # the bag is read and every frame processed: main() flushes and exits
 
         def _on_camera_info(self, msg: CameraInfo) -> None:
             try:
