@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     from sginit_ros.priors_cli import add_priors_commands
 
-    add_priors_commands(sub, _progress, _size)
+    add_priors_commands(sub, _size)
     return parser
 
 

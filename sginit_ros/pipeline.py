@@ -15,7 +15,7 @@ import numpy as np
 
 from sginit_ros.config import INIT_MODES, SginitConfig, dump_yaml
 from sginit_ros.data.frame import DataError
-from sginit_ros.data.trajectory_io import write_kitti_poses, write_tum
+from sginit_ros.data.trajectory_io import write_trajectory
 
 
 def open_source(path: str | Path, sequence: str = "00", camera: str | int = 2, image_topic: str | None = None):
@@ -83,8 +83,8 @@ def build_vo(cfg: SginitConfig, priors=None):
     raise DataError(f"unknown init mode {mode!r} (available: {', '.join(INIT_MODES)})")
 
 
-def run_vo(source, cfg: SginitConfig, progress=None):
-    vo = build_vo(cfg)  # a bad mode or checkpoint fails here, before any frame
+def run_vo(source, cfg: SginitConfig, progress=None, vo=None):
+    vo = vo or build_vo(cfg)  # a bad mode or checkpoint fails here, before any frame
     frame_ms = []
     statuses = {}
     for frame in source:
@@ -143,12 +143,11 @@ def plot_trajectory(path: Path, est: np.ndarray, gt: np.ndarray | None, title: s
 
 def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, progress=None) -> dict:
     out = Path(out)
+    vo = build_vo(cfg)  # a bad mode or checkpoint fails before the output folder exists
     prepare_output(out, force)
     (out / "config.yaml").write_text(dump_yaml(cfg))
-    vo, traj, timing, statuses = run_vo(source, cfg, progress)
-    stamps_s = traj.stamps_ns.astype(np.float64) * 1e-9
-    write_tum(out / "trajectory_tum.txt", stamps_s, traj.T_world_cam)
-    write_kitti_poses(out / "trajectory_kitti.txt", traj.T_world_cam)
+    vo, traj, timing, statuses = run_vo(source, cfg, progress, vo)
+    write_trajectory(out / "trajectory_tum.txt", out / "trajectory_kitti.txt", traj.stamps_ns, traj.T_world_cam)
     depths = vo.keyframe_depths()
     np.savez_compressed(out / "keyframes.npz", frame_index=np.array(sorted(depths), dtype=np.int64),
                         inv_depth=np.stack([depths[k] for k in sorted(depths)]) if depths else np.zeros((0, 1, 1)))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -56,8 +57,6 @@ def _cmd_train(args) -> int:
                       max_depth=args.max_depth, smoothness=args.smoothness, jitter=not args.no_jitter,
                       seed=args.seed, half=args.half, threads=args.threads, force=args.force)
     summary = train(cfg, log=lambda m: print(m, file=sys.stderr))
-    import os
-
     if int(os.environ.get("RANK", 0)) == 0:
         print(json.dumps(summary, indent=2))
     return 0
@@ -75,7 +74,7 @@ def _add_eval_depth(sub):
     p.set_defaults(func=_cmd_eval_depth)
 
 
-def _cmd_eval_depth(args, progress_factory=None) -> int:
+def _cmd_eval_depth(args) -> int:
     from sginit_ros.pipeline import open_source
     from sginit_ros.priors.api import Priors
     from sginit_ros.priors.depth_eval import evaluate_depth
@@ -140,7 +139,7 @@ def _cmd_import(args) -> int:
     return 0
 
 
-def add_priors_commands(sub, progress_factory, size_type) -> None:
+def add_priors_commands(sub, size_type) -> None:
     _add_train(sub, size_type)
     _add_eval_depth(sub)
     _add_zero_shot_sim(sub)

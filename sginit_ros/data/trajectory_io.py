@@ -49,6 +49,12 @@ def tum_rows_to_matrices(rows: np.ndarray) -> np.ndarray:
     return T
 
 
+def write_trajectory(tum_path: str | Path, kitti_path: str | Path, stamps_ns: np.ndarray, poses: np.ndarray) -> None:
+    """The same trajectory as a TUM file (seconds) and a KITTI file."""
+    write_tum(tum_path, np.asarray(stamps_ns).astype(np.float64) * 1e-9, poses)
+    write_kitti_poses(kitti_path, poses)
+
+
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     try:

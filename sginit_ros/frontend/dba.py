@@ -66,7 +66,6 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
     poses = poses.clone()
     disps = disps.clone()
     N, h, w = disps.shape
-    n = h * w
     dt = poses.dtype
     grid = pixel_grid(h, w, dt, poses.device)
     targets = targets.to(dt)

@@ -64,10 +64,14 @@ class SGInit:
             return None
         from sginit_ros.geometry.projective import induced_flow
 
-        T_last_new = self.priors.relative_pose(last.image, image)[0].cpu()
-        G_new = torch.linalg.inv(T_last_new) @ last.G
+        G_new = self._pose_after(last, image)
         flow = induced_flow(last.G[None], G_new[None], last.disp[None], K_ba)[0]
         return flow.numpy().astype("float32")
+
+    def _pose_after(self, last, image) -> torch.Tensor:
+        """G (world->camera) of `image` from PoseNet's motion after keyframe `last`."""
+        T_last_new = self.priors.relative_pose(last.image, image)[0].cpu()
+        return torch.linalg.inv(T_last_new) @ last.G  # world->new = (new<-last)(last<-world)
 
     def prior_inv_depth(self, image, shape) -> torch.Tensor:
         return self.priors.inv_depth(image, size=shape)[0, 0].double().cpu()
@@ -79,7 +83,5 @@ class SGInit:
         if self.use_depth:
             disp = self.prior_inv_depth(image, shape)
         if self.use_pose and history and history[-1].image is not None:
-            last = history[-1]
-            T_last_new = self.priors.relative_pose(last.image, image)[0].cpu()
-            G = torch.linalg.inv(T_last_new) @ last.G  # world->new = (new<-last)(last<-world)
+            G = self._pose_after(history[-1], image)
         return G, disp

@@ -9,16 +9,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from sginit_ros.frontend.dis_operator import full_grid, photometric_check
+from sginit_ros.frontend.dis_operator import full_grid
 
 
-def relative_pose_from_flow(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray, K: np.ndarray,
+def relative_pose_from_flow(xy: np.ndarray, photo: np.ndarray, inside: np.ndarray, K: np.ndarray,
                             stride: int = 8, photo_max: float = 10.0, min_inliers: int = 40,
                             min_parallax: float = 1.0) -> tuple[np.ndarray, int] | None:
     """T_b_a (rotation and a unit translation direction) and the inlier count, or None
-    when the flow is too small or too inconsistent to decide."""
-    h, w = flow_ab.shape[:2]
-    xy, photo, inside = photometric_check(img_a, img_b, flow_ab)
+    when the flow is too small or too inconsistent to decide. xy, photo, inside: the
+    flow a->b's `photometric_check` (where it lands, grey-level error, inside image b)."""
+    h, w = xy.shape[:2]
     src = full_grid(h, w)[stride // 2::stride, stride // 2::stride].reshape(-1, 2)
     dst = xy[stride // 2::stride, stride // 2::stride].reshape(-1, 2)
     ok = (photo[stride // 2::stride, stride // 2::stride].reshape(-1) < photo_max) & \

@@ -156,7 +156,7 @@ class VisualOdometry:
             self._last_pose = pose
             status = Status.TRACKING if self.initialized else Status.INITIALIZING
             return TrackResult(frame.index, frame.stamp_ns, pose, False, status, notes=notes)
-        kf = self._add_keyframe(frame, image, flow)
+        kf = self._add_keyframe(frame, image, flow, check)
         if not self.initialized and len(self.active) >= self.cfg.warmup_keyframes:
             self._initialize()
         elif self.initialized:
@@ -222,12 +222,14 @@ class VisualOdometry:
         return TrackResult(frame.index, frame.stamp_ns, pose, True, status, kf.disp.numpy().astype(np.float32),
                            notes)
 
-    def _add_keyframe(self, frame: Frame, image: np.ndarray, flow_from_prev: np.ndarray | None = None) -> Keyframe:
+    def _add_keyframe(self, frame: Frame, image: np.ndarray, flow_from_prev: np.ndarray | None = None,
+                      check=None) -> Keyframe:
+        """check: the motion filter's photometric_check of flow_from_prev, when there is one."""
         history = [self.keyframes[i] for i in self.active]
         G, disp = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
-        if history and flow_from_prev is not None and self.cfg.two_view_guess \
+        if history and check is not None and self.cfg.two_view_guess \
                 and not getattr(self.initializer, "provides_pose", False):
-            G = self._two_view_guess(history, image, flow_from_prev, G)
+            G = self._two_view_guess(history, check, G)
         kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session, flow_from_prev)
         self._next_id += 1
         self.keyframes[kf.id] = kf
@@ -279,11 +281,11 @@ class VisualOdometry:
             self.keyframes[k].disp = disp[n]
         return valid_share
 
-    def _two_view_guess(self, history, image, flow, G_init: torch.Tensor) -> torch.Tensor:
+    def _two_view_guess(self, history, check, G_init: torch.Tensor) -> torch.Tensor:
         """Rotation and translation direction from the essential matrix of the motion-filter
         flow; the step length continues the previous step (or a small one at the start)."""
         last = history[-1]
-        guess = relative_pose_from_flow(last.image, image, flow, self.K_full)
+        guess = relative_pose_from_flow(*check, self.K_full)
         if guess is None:
             return G_init
         T_new_last = torch.from_numpy(guess[0])

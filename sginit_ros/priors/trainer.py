@@ -16,8 +16,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from sginit_ros.data.frame import DataError
-from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsMeta, PriorsError, load_checkpoint, new_checkpoint, \
-    read_state_file
+from sginit_ros.priors.api import resolve_device
+from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsMeta, PriorsError, load_checkpoint, new_checkpoint
 from sginit_ros.priors.dataset import TripletDataset, load_sequence
 from sginit_ros.priors.depth_net import SCALES, sigmoid_to_inv_depth
 from sginit_ros.priors.losses import edge_aware_smoothness, min_reprojection_loss, normal_loss, ranking_loss
@@ -171,9 +171,7 @@ def train(cfg: TrainConfig, log=print) -> dict:
         _check_output(cfg)
     if cfg.zero_shot and len(cfg.zero_shot) != len(cfg.inputs):
         raise DataError(f"--zero-shot needs one folder per input ({len(cfg.inputs)}), got {len(cfg.zero_shot)}")
-    device = torch.device(cfg.device if not cfg.device.startswith("cuda") else f"cuda:{local_rank}")
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise PriorsError("--device cuda requested but CUDA is not available in this torch build")
+    device = resolve_device(f"cuda:{local_rank}" if cfg.device.startswith("cuda") else cfg.device)
     if world > 1:
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     torch.manual_seed(cfg.seed)
@@ -271,5 +269,3 @@ def _save(ckpt: PriorsCheckpoint, model: PriorsModel, optim, cfg: TrainConfig, e
     ckpt.save(resume_path(cfg.out), half=False, with_optimizer=True)
     ckpt.save(cfg.out, half=cfg.half)
 
-
-__all__ = ["TrainConfig", "train", "read_state_file", "resume_path"]

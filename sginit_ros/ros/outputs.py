@@ -53,7 +53,8 @@ def depth_from_inv_depth(inv: np.ndarray) -> np.ndarray:
     return depth.astype(np.float32)
 
 
-def _stamp(ns: int):
+def stamp_msg(ns: int):
+    """builtin_interfaces/Time of a nanosecond stamp."""
     from builtin_interfaces.msg import Time
 
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
@@ -124,7 +125,7 @@ class OutputPublisher:
         child = self._child_frame(output.item.frame_id)
         T = child_pose(res.T_world_cam, self.T_base_cam)
         odom = Odometry()
-        odom.header.stamp = _stamp(stamp_ns)
+        odom.header.stamp = stamp_msg(stamp_ns)
         odom.header.frame_id = self.cfg.frames.odom_frame
         odom.child_frame_id = child
         odom.pose.pose = _pose_msg(T)
@@ -159,11 +160,11 @@ class OutputPublisher:
         from nav_msgs.msg import Path
 
         path = Path()
-        path.header.stamp = _stamp(stamp_ns)
+        path.header.stamp = stamp_msg(stamp_ns)
         path.header.frame_id = self.cfg.frames.odom_frame
         for kf_stamp, T_world_cam in vo.keyframe_history(self.cfg.output.path_max_length):
             ps = PoseStamped()
-            ps.header.stamp = _stamp(kf_stamp)
+            ps.header.stamp = stamp_msg(kf_stamp)
             ps.header.frame_id = self.cfg.frames.odom_frame
             ps.pose = _pose_msg(child_pose(T_world_cam, self.T_base_cam))
             path.poses.append(ps)
@@ -175,7 +176,7 @@ class OutputPublisher:
         depth = depth_from_inv_depth(inv_depth)
         msg = Image(height=depth.shape[0], width=depth.shape[1], encoding="32FC1", is_bigendian=0,
                     step=depth.shape[1] * 4)
-        msg.header.stamp = _stamp(stamp_ns)
+        msg.header.stamp = stamp_msg(stamp_ns)
         msg.header.frame_id = frame_id
         msg.data = depth.tobytes()
         self._send(self.depth_pub, msg, "keyframe_depth", stamp_ns)

@@ -55,7 +55,7 @@ def usage() -> str:
 
 def save_trajectory_files(trajectory, folder: str | Path) -> list[str]:
     """Timestamped TUM and KITTI files; never overwrites an existing file."""
-    from sginit_ros.data.trajectory_io import write_kitti_poses, write_tum
+    from sginit_ros.data.trajectory_io import write_trajectory
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -65,8 +65,7 @@ def save_trajectory_files(trajectory, folder: str | Path) -> list[str]:
         n += 1
     stem = f"{base}{'_%d' % n if n else ''}"
     tum, kitti = folder / f"{stem}_tum.txt", folder / f"{stem}_kitti.txt"
-    write_tum(tum, trajectory.stamps_ns.astype("float64") * 1e-9, trajectory.T_world_cam)
-    write_kitti_poses(kitti, trajectory.T_world_cam)
+    write_trajectory(tum, kitti, trajectory.stamps_ns, trajectory.T_world_cam)
     return [str(tum), str(kitti)]
 
 
@@ -79,6 +78,7 @@ def _make_node_class():
     from std_srvs.srv import Trigger
 
     from sginit_ros.data.frame import DataError, Frame
+    from sginit_ros.data.ros_types import stamp_to_ns
     from sginit_ros.pipeline import build_vo
     from sginit_ros.ros.convert import camera_info_to_K, image_from_msg
     from sginit_ros.ros.outputs import OutputPublisher
@@ -132,14 +132,14 @@ def _make_node_class():
         def _start_replay(self):
             from rosgraph_msgs.msg import Clock
 
-            from sginit_ros.ros.outputs import _stamp
+            from sginit_ros.ros.outputs import stamp_msg
             from sginit_ros.ros.replay import BagReplay, open_replay_source
 
             source = open_replay_source(self.cfg, self.get_logger().info)
             clock_pub = self.create_publisher(Clock, "/clock", 10)
 
             def publish_clock(ns):
-                clock_pub.publish(Clock(clock=_stamp(ns)))
+                clock_pub.publish(Clock(clock=stamp_msg(ns)))
 
             self._status = "replaying"
             frame_id = self.cfg.frames.camera_frame or "camera_optical_frame"
@@ -183,8 +183,7 @@ def _make_node_class():
                 from sginit_ros.geometry.camera import scale_intrinsics
 
                 K = scale_intrinsics(K, self.info_size, image.shape[:2])  # camera_info of another binning
-            stamp = msg.header.stamp
-            frame = self._Frame(image, int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), K, self.counts["frames"])
+            frame = self._Frame(image, stamp_to_ns(msg.header.stamp), K, self.counts["frames"])
             self.counts["frames"] += 1
             self.worker.submit(self._FrameItem(frame, msg.header.frame_id, time.monotonic_ns()))
 

@@ -51,7 +51,6 @@ class VoWorker:
         self._calls: collections.deque = collections.deque()
         self._cond = threading.Condition()
         self._stopping = False
-        self._drain = True
         self._busy = False
         self.stats = {"processed": 0, "dropped": 0, "resets": 0, "engine_errors": 0}
         self._last_stamp = None
@@ -111,7 +110,6 @@ class VoWorker:
         """Stop after the queued frames (drain) or at once; joins the thread."""
         with self._cond:
             self._stopping = True
-            self._drain = drain
             if not drain:
                 self._queue.clear()
             self._cond.notify_all()

@@ -17,7 +17,6 @@ def ros_context():
 def spin_until(node, predicate, timeout: float, context=None) -> bool:
     import time
 
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     executor = SingleThreadedExecutor(context=context or node.context)

@@ -2,7 +2,6 @@
 at 10 Hz, vo_node runs in its own process, this process subscribes and calls
 the services; and offline replay against `sginit run`."""
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 
 from sginit_ros.data.kitti import KittiOdometry
+from sginit_ros.data.ros_types import stamp_to_ns
 from sginit_ros.data.kitti_writer import write_synthetic_kitti
 from test.ros.conftest import spin_until
 
@@ -32,10 +32,6 @@ def drive_bag(drive, tmp_path_factory, venv_bin):
     subprocess.run([str(venv_bin / "sginit"), "kitti2bag", "--root", str(drive), "--out", str(bag)], check=True,
                    capture_output=True)
     return bag
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def test_live_stream_outputs_and_services(ros_context, venv_bin, drive, tmp_path):
@@ -104,7 +100,7 @@ def test_live_stream_outputs_and_services(ros_context, venv_bin, drive, tmp_path
         source = KittiOdometry(drive)
         stamps = {STAMP_BASE_NS + int(s): i for i, s in enumerate(source.stamps_ns)}
         odom = got["odom"]
-        idx = [stamps.get(_stamp_ns(m.header.stamp)) for m in odom]
+        idx = [stamps.get(stamp_to_ns(m.header.stamp)) for m in odom]
         assert None not in idx, "odometry stamps must be the input image stamps"
         assert idx == sorted(idx) and len(set(idx)) == len(idx)
         assert {m.header.frame_id for m in odom} == {"odom"} and {m.child_frame_id for m in odom} == {"cam_optical"}
