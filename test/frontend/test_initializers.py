@@ -45,6 +45,11 @@ def test_keyframes_start_from_the_priors(mode, priors):
     for f in list(src)[1:]:
         r = vo.track(f)
         assert np.isfinite(r.T_world_cam).all()
+        if len(vo.keyframes) == 2 and r.is_keyframe and PRIOR_MODES[mode]["use_pose"]:
+            # before the warm-up optimisation: the second keyframe sits where PoseNet puts it
+            k0, k1 = vo.keyframes[0], vo.keyframes[1]
+            T_01 = priors.relative_pose(k0.image, k1.image)[0]
+            assert torch.allclose(k1.G, torch.linalg.inv(T_01) @ k0.G, atol=1e-6)
     assert first.is_keyframe and len(vo.finish().T_world_cam) == len(src)
 
 
