@@ -39,6 +39,7 @@ vo_node:
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
+      depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (sginit modes; 0 = off)
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (sginit modes)

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Trains the demo priors checkpoint shipped in sginit_ros/models/ from scratch
-# on this CPU (about 45 minutes on an idle 2-core machine). Training seeds 100 and 101 of every
+# on this CPU (about 60 minutes on an idle 2-core machine). Training seeds 100 and 101 of every
 # preset; benchmarks use seeds 1-3 and the demo seed 9001, never these.
 # Usage: scripts/train_demo_priors.sh WORKDIR OUT.pt
 set -euo pipefail
@@ -9,11 +9,11 @@ sginit=${SGINIT:-sginit}
 inputs=(); guides=()
 for preset in urban turns fast dynamic lowtexture; do
   for seed in 100 101; do
-    d=$work/train/${preset}_${seed}; z=$work/zs/${preset}_${seed}
+    d=$work/train/${preset}_${seed}; z=$work/zs2/${preset}_${seed}
     [ -d "$d" ] || $sginit synth --out "$d" --preset $preset --seed $seed --frames 200 --size 96x320 >/dev/null
     [ -d "$z" ] || $sginit zero-shot-sim --input "$d" --out "$z" --seed 7 >/dev/null
     inputs+=("$d"); guides+=("$z")
   done
 done
 $sginit train --input "${inputs[@]}" --zero-shot "${guides[@]}" --size 96x320 --batch 4 \
-  --epochs 4 --lr 1e-4 --seed 0 --half --out "$out" "${@:3}"
+  --epochs 7 --lr-step-epochs 6 --lr 1e-4 --si-weight 0.5 --seed 0 --half --out "$out" "${@:3}"

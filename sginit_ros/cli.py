@@ -125,6 +125,9 @@ def _add_run(sub):
                    help="initialisation mode (config init.mode)")
     p.add_argument("--priors", default=None, help="priors checkpoint (sginit modes)")
     p.add_argument("--size", type=_size, default=None, help="working HEIGHTxWIDTH (config frontend.image_*)")
+    p.add_argument("--adapt-priors", type=int, default=0, metavar="STEPS",
+                   help="first fine-tune the priors self-supervised on this recording for STEPS steps (writes "
+                        "OUT/adapted_priors.pt and its CSV log; priors modes only)")
     p.add_argument("--config", type=Path, default=None, help="YAML configuration (params.yaml form or bare tree)")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     p.set_defaults(func=_cmd_run)
@@ -145,7 +148,8 @@ def _cmd_run(args) -> int:
     cfg = from_flat(overrides, base=cfg)
     source = open_source(args.input, args.sequence, args.camera, args.image_topic)
     with _progress(len(source), "sginit run") as step:
-        summary = run_pipeline(source, args.out, cfg, force=args.force, progress=step)
+        summary = run_pipeline(source, args.out, cfg, force=args.force, progress=step, adapt_steps=args.adapt_priors,
+                               log=lambda m: print(m, file=sys.stderr))
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -174,8 +178,10 @@ def _cmd_eval(args) -> int:
 def _add_demo(sub):
     p = sub.add_parser("demo", help="the end-to-end demo on an embedded synthetic drive",
                        description="Render a held-out synthetic drive that starts with a sharp turn, convert "
-                                   "it to a rosbag2, read it back, check the ground truth photometrically and "
-                                   "write previews. Needs no arguments.",
+                                   "it to a rosbag2, read it back, check the ground truth photometrically, run "
+                                   "the VO with the default initialisation and (with the shipped demo priors) "
+                                   "SG-Init, and write the ATE table, trajectories.png, depth.png, TUM files and "
+                                   "a bag of each run's outputs. Needs no arguments.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("demo_output"),
                    help="parent folder; each run writes a new timestamped folder inside it")
@@ -191,6 +197,50 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------- bench
+def _add_bench(sub):
+    from sginit_ros.ablation import SUITES
+
+    p = sub.add_parser("bench", help="the ablation: every init mode on held-out drives (paper Tables I, IV, V)",
+                       description="Run each init mode of a suite on held-out synthetic drives (seeds 1-3; the "
+                                   "demo priors train on 100/101) and, in the paper suite, kitti_seq_a. Prints "
+                                   "JSON (per run and per preset); writes rows.json and table.md to --out. "
+                                   "Suites: " + "; ".join(f"{k}: {'/'.join(v.presets)}, seeds {'/'.join(map(str, v.seeds))}, "
+                                                         f"{v.frames} frames, modes {'/'.join(v.modes)}"
+                                                         for k, v in SUITES.items()) + ".",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--suite", choices=sorted(SUITES), default="quick")
+    p.add_argument("--priors", nargs="*", default=[], metavar="LABEL=CKPT",
+                   help="checkpoints to compare, e.g. guided=a.pt unguided=b.pt (a bare path is labelled 'priors')")
+    p.add_argument("--kitti", type=Path, default=None, help="kitti_seq_a folder (default: ../shared/data/kitti_seq_a)")
+    p.add_argument("--config", type=Path, default=None, help="YAML configuration for every run")
+    p.add_argument("--out", type=Path, default=None, help="folder for rows.json and table.md (must not exist)")
+    p.set_defaults(func=_cmd_bench)
+
+
+def _cmd_bench(args) -> int:
+    from sginit_ros import ablation
+    from sginit_ros.config import SginitConfig, load_yaml
+
+    if args.out is not None and args.out.exists():
+        raise DataError(f"{args.out} exists; choose a new folder")
+    priors = {}
+    for item in args.priors:
+        label, _, path = item.rpartition("=")
+        priors[label or "priors"] = path
+    cfg = load_yaml(args.config) if args.config else SginitConfig()
+    if args.kitti is not None:
+        ablation.KITTI_SEQ_A = args.kitti
+    rows = ablation.run_suite(ablation.SUITES[args.suite], priors, cfg, progress=lambda m: print(m, file=sys.stderr))
+    summary = ablation.summarise(rows)
+    if args.out is not None:
+        args.out.mkdir(parents=True)
+        (args.out / "rows.json").write_text(json.dumps(rows, indent=2))
+        (args.out / "table.md").write_text(ablation.markdown_table(summary))
+    print(json.dumps({"suite": args.suite, "priors": priors, "summary": summary, "runs": rows}, indent=2))
+    return 0
+
+
 # ---------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -203,6 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_eval(sub)
     _add_demo(sub)
+    _add_bench(sub)
     from sginit_ros.priors_cli import add_priors_commands
 
     add_priors_commands(sub, _size)

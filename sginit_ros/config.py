@@ -60,6 +60,8 @@ class FrontendConfig:
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
+    depth_prior_weight: float = 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's
+    # (sginit modes; 0 = off). It also ties the map's scale to the priors' scale.
 
 
 # default: DROID's (constant depth, last pose); default_cv: constant velocity; sginit: priors for
@@ -107,6 +109,8 @@ class SginitConfig:
         for name in ("flow_preset", "motion_filter_preset"):
             if getattr(fe, name) not in ("ultrafast", "fast", "medium"):
                 raise ConfigError(f"frontend.{name} must be ultrafast, fast or medium, got {getattr(fe, name)!r}")
+        if not fe.depth_prior_weight >= 0:  # also rejects NaN
+            raise ConfigError(f"frontend.depth_prior_weight must be >= 0, got {fe.depth_prior_weight}")
         if fe.window_keyframes < fe.warmup_keyframes:
             raise ConfigError("frontend.window_keyframes must be >= frontend.warmup_keyframes")
         if self.init.mode not in INIT_MODES:

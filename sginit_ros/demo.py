@@ -4,7 +4,9 @@ embedded held-out synthetic drive (no arguments, no downloads).
 render (KITTI layout) -> kitti2bag (rosbag2/MCAP) -> BagSource read-back
 checked against the folder -> photometric check of the ground truth -> previews
 -> the VO on the bag with the default initialisation and, with the shipped demo
-priors, with SG-Init: trajectory files, plots and an ATE table.
+priors, with SG-Init: TUM/KITTI trajectory files, an ATE table, a plot of both
+runs against ground truth (trajectories.png), a depth figure (depth.png) and a
+bag of each run's outputs (Odometry, Path, keyframe depth, ground truth).
 """
 from __future__ import annotations
 
@@ -117,6 +119,48 @@ def _run_vo(run: Path, progress_factory, frames: int, mode: str) -> dict:
         return run_pipeline(bag, run / f"vo_{mode}", cfg, progress=step)
 
 
+def _outputs_of(run_dir: Path) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+    """(stamps_ns, T_world_cam, keyframe inverse depth by frame) of a finished run folder."""
+    from sginit_ros.data.trajectory_io import read_tum
+
+    stamps_s, poses = read_tum(run_dir / "trajectory_tum.txt")
+    with np.load(run_dir / "keyframes.npz") as z:
+        depths = {int(i): d for i, d in zip(z["frame_index"], z["inv_depth"])}
+    return np.round(np.asarray(stamps_s) * 1e9).astype(np.int64), poses, depths
+
+
+def _write_depth_png(folder: KittiOdometry, run: Path, outputs: dict) -> Path:
+    """A mid-drive keyframe: image, ground truth, each run's map depth and DepthNet's prior."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first = next(iter(outputs.values()))[2]
+    frame = sorted(first)[len(first) // 2]
+    gt = folder.depth(frame)
+    panels = [("image", folder[frame].image, None), ("ground truth inverse depth",
+                                                     np.where(gt > 0, 1.0 / np.maximum(gt, 1e-3), 0.0), "magma")]
+    for mode, (_, _, depths) in outputs.items():
+        k = min(depths, key=lambda i: abs(i - frame))
+        panels.append((f"{mode}: map inverse depth, keyframe {k} (scale free)", depths[k], "magma"))
+    if DEMO_PRIORS.is_file():
+        from sginit_ros.priors.api import Priors
+
+        panels.append(("DepthNet prior inverse depth", Priors.from_file(DEMO_PRIORS).inv_depth(
+            folder[frame].image, size=gt.shape)[0, 0].numpy(), "magma"))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.3 * len(panels)))
+    for ax, (title, img, cmap) in zip(axes, panels):
+        ax.imshow(img, cmap=cmap, aspect="auto")
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.tight_layout()
+    path = run / "depth.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
 def _table(runs: dict) -> str:
     rows = ["| init | ATE (m) | ATE-dagger (m) | keyframes | fps |", "|---|---|---|---|---|"]
     for mode, r in runs.items():
@@ -147,6 +191,16 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
     runs = {mode: _run_vo(run, progress_factory, frames, mode) for mode in modes}
     table = _table(runs)
     (run / "ate_table.md").write_text(table + "\n")
+    from sginit_ros.data.bag_writer import write_results_to_bag
+    from sginit_ros.pipeline import plot_trajectories
+
+    outputs = {mode: _outputs_of(run / f"vo_{mode}") for mode in modes}
+    result_bags = {mode: write_results_to_bag(run / f"vo_{mode}" / "results_bag", *outputs[mode],
+                                              gt_poses=folder.gt_poses) for mode in modes}
+    ate = {m: r.get("metrics", {}).get("ate_sim3", float("nan")) for m, r in runs.items()}
+    plot_trajectories(run / "trajectories.png", {f"{m} (ATE† {ate[m]:.2f} m)": outputs[m][1] for m in modes},
+                      folder.gt_poses, f"{DEMO_PRESET} seed {DEMO_SEED}: estimates vs ground truth")
+    depth_png = _write_depth_png(folder, run, outputs)
     return {
         "output": str(run),
         "drive": {"preset": DEMO_PRESET, "seed": DEMO_SEED, "frames": frames,
@@ -155,7 +209,10 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
         "bag_round_trip": round_trip,
         "ground_truth_photometric_check": photometric,
         "preview_png": str(preview),
+        "trajectories_png": str(run / "trajectories.png"),
+        "depth_png": str(depth_png),
         "vo": runs,
+        "result_bags": result_bags,
         "ate_table": table,
         "seconds": round(time.perf_counter() - t0, 1),
         "note": None if DEMO_PRIORS.is_file() else f"no demo priors at {DEMO_PRIORS}: default initialisation only",

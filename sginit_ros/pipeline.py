@@ -9,6 +9,7 @@ import json
 import resource
 import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -109,28 +110,35 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None):
     return vo, trajectory, timing, statuses
 
 
-def plot_trajectory(path: Path, est: np.ndarray, gt: np.ndarray | None, title: str) -> None:
+def _sim3_aligned_xyz(est: np.ndarray, gt: np.ndarray) -> np.ndarray | None:
+    from evo.core.trajectory import PosePath3D
+
+    e = PosePath3D(poses_se3=list(est))
+    try:
+        e.align(PosePath3D(poses_se3=list(gt)), correct_scale=True)
+    except Exception:  # noqa: BLE001 - degenerate alignment: the caller plots unaligned
+        return None
+    return e.positions_xyz
+
+
+def plot_trajectories(path: Path, estimates: dict[str, np.ndarray], gt: np.ndarray | None, title: str) -> None:
+    """Top view (x, z) of one or more estimates, each Sim(3)-aligned to the ground truth when given."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 6))
-    xyz = est[:, :3, 3]
     if gt is not None:
-        from evo.core.trajectory import PosePath3D
-
-        e = PosePath3D(poses_se3=list(est))
-        try:
-            e.align(PosePath3D(poses_se3=list(gt)), correct_scale=True)
-            xyz = e.positions_xyz
-            label = "estimate (Sim(3)-aligned)"
-        except Exception:  # noqa: BLE001 - degenerate alignment: plot unaligned
-            label = "estimate (not aligned)"
         ax.plot(gt[:, 0, 3], gt[:, 2, 3], "k-", lw=2, label="ground truth")
-    else:
-        label = "estimate"
-    ax.plot(xyz[:, 0], xyz[:, 2], "-", color="tab:orange", lw=1.5, label=label)
+    colours = ("tab:orange", "tab:blue", "tab:green", "tab:red", "tab:purple")
+    for n, (name, est) in enumerate(estimates.items()):
+        xyz = _sim3_aligned_xyz(est, gt) if gt is not None else None
+        if xyz is None:
+            xyz, how = est[:, :3, 3], "" if gt is None else " (not aligned)"
+        else:
+            how = " (Sim(3)-aligned)"
+        ax.plot(xyz[:, 0], xyz[:, 2], "-", color=colours[n % len(colours)], lw=1.5, label=name + how)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -141,12 +149,30 @@ def plot_trajectory(path: Path, est: np.ndarray, gt: np.ndarray | None, title: s
     plt.close(fig)
 
 
-def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, progress=None) -> dict:
+def plot_trajectory(path: Path, est: np.ndarray, gt: np.ndarray | None, title: str) -> None:
+    plot_trajectories(path, {"estimate": est}, gt, title)
+
+
+def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, progress=None,
+                 adapt_steps: int = 0, log=print) -> dict:
+    """adapt_steps > 0: first fine-tune the priors on this recording (priors modes only)."""
     out = Path(out)
+    if adapt_steps and cfg.init.mode not in PRIOR_MODES and cfg.init.mode != "posenet_only":
+        raise DataError(f"--adapt-priors needs a priors mode, not init mode {cfg.init.mode!r}")
     vo = build_vo(cfg)  # a bad mode or checkpoint fails before the output folder exists
     prepare_output(out, force)
+    adaptation = None
+    if adapt_steps:
+        from sginit_ros.priors.adapt import adapt_priors
+
+        adaptation = adapt_priors(source, cfg.init.priors_path, out / "adapted_priors.pt", adapt_steps,
+                                  cfg.device, log=log)
+        cfg = replace(cfg, init=replace(cfg.init, priors_path=str(out / "adapted_priors.pt")))
+        vo = build_vo(cfg)
     (out / "config.yaml").write_text(dump_yaml(cfg))
     vo, traj, timing, statuses = run_vo(source, cfg, progress, vo)
+    if adaptation:
+        timing["adapt_seconds"] = adaptation["adapt_seconds"]
     write_trajectory(out / "trajectory_tum.txt", out / "trajectory_kitti.txt", traj.stamps_ns, traj.T_world_cam)
     depths = vo.keyframe_depths()
     np.savez_compressed(out / "keyframes.npz", frame_index=np.array(sorted(depths), dtype=np.int64),
@@ -156,6 +182,8 @@ def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, prog
     summary = {"output": str(out), "frames": timing["frames"], "keyframes": int(traj.is_keyframe.sum()),
                "fps": round(timing["fps"], 2), "peak_rss_mb": round(timing["peak_rss_mb"], 1),
                "status_counts": statuses, "lost_events": vo.lost_count}
+    if adaptation:
+        summary["adaptation"] = {k: adaptation[k] for k in ("steps", "first_loss", "last_loss", "adapt_seconds")}
     if gt is not None and len(gt) == len(traj.T_world_cam):
         from sginit_ros.eval.trajectory_metrics import trajectory_errors
 

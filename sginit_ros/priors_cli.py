@@ -26,6 +26,7 @@ def _add_train(sub, size_type):
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (0 = no limit)")
     p.add_argument("--batch", type=int, default=4, help="triplets per step and process")
+    p.add_argument("--lr-step-epochs", type=int, default=15, help="lr x0.1 after every this many epochs")
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--zero-shot", nargs="+", default=["none"],
                    help="pseudo-depth folder per input (one file per frame), or none")
@@ -37,6 +38,12 @@ def _add_train(sub, size_type):
     p.add_argument("--min-depth", type=float, default=0.1)
     p.add_argument("--max-depth", type=float, default=100.0)
     p.add_argument("--smoothness", type=float, default=1e-4)
+    p.add_argument("--translation-scale", type=float, default=1.0,
+                   help="PoseNet translation output gain (Monodepth2's 0.01 needs a far longer schedule)")
+    p.add_argument("--normal-weight", type=float, default=0.1, help="zero-shot normal loss weight")
+    p.add_argument("--rank-weight", type=float, default=0.1, help="zero-shot ranking loss weight")
+    p.add_argument("--si-weight", type=float, default=0.0,
+                   help="zero-shot scale-invariant log loss weight (beyond SC-Depth V3; 0 = off)")
     p.add_argument("--no-jitter", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--half", action="store_true", help="store the final weights in fp16 (half the size)")
@@ -52,9 +59,12 @@ def _cmd_train(args) -> int:
         raise DataError(f"--size {args.size[0]}x{args.size[1]}: both sides must be multiples of 32")
     zero_shot = [] if args.zero_shot == ["none"] else args.zero_shot
     cfg = TrainConfig(inputs=args.input, out=args.out, size=args.size, epochs=args.epochs, max_steps=args.max_steps,
-                      batch=args.batch, lr=args.lr, zero_shot=zero_shot, zero_shot_kind=args.zero_shot_kind,
+                      batch=args.batch, lr=args.lr, lr_step_epochs=args.lr_step_epochs, zero_shot=zero_shot,
+                      zero_shot_kind=args.zero_shot_kind,
                       device=args.device, resume=args.resume, imagenet=args.imagenet, min_depth=args.min_depth,
                       max_depth=args.max_depth, smoothness=args.smoothness, jitter=not args.no_jitter,
+                      translation_scale=args.translation_scale, normal_weight=args.normal_weight,
+                      rank_weight=args.rank_weight, si_weight=args.si_weight,
                       seed=args.seed, half=args.half, threads=args.threads, force=args.force)
     summary = train(cfg, log=lambda m: print(m, file=sys.stderr))
     if int(os.environ.get("RANK", 0)) == 0:

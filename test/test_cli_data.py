@@ -103,6 +103,16 @@ def test_demo_writes_its_outputs(venv_bin, tmp_path):
     summary = json.loads(out.stdout)
     run = Path(summary["output"])
     assert summary["bag_round_trip"]["ok"]
-    for name in ("preview.png", "ate_table.md", "vo_default/trajectory.png", "vo_default/trajectory_tum.txt"):
+    for name in ("preview.png", "ate_table.md", "trajectories.png", "depth.png", "vo_default/trajectory.png",
+                 "vo_default/trajectory_tum.txt"):
         assert (run / name).is_file(), name
     assert "default" in summary["ate_table"]
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([run / "vo_default" / "results_bag"]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        depth = next(reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()
+                     if c.topic == "/sginit/keyframe_depth")
+    assert counts["/sginit/odometry"] == counts["/ground_truth/odom"] == 20 and counts["/sginit/path"] == 1
+    assert counts["/sginit/keyframe_depth"] == summary["vo"]["default"]["keyframes"]
+    assert depth.encoding == "32FC1" and len(depth.data) == 4 * depth.width * depth.height

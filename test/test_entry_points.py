@@ -12,7 +12,7 @@ def test_help(venv_bin, script):
 
 
 @pytest.mark.parametrize("sub", ["synth", "kitti2bag", "run", "eval", "demo", "train", "eval-depth", "zero-shot-sim",
-                                 "import-priors"])
+                                 "import-priors", "bench"])
 def test_subcommand_help(venv_bin, sub):
     out = subprocess.run([str(venv_bin / "sginit"), sub, "--help"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -5,9 +5,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from sginit_ros.data.frame import DataError
-from sginit_ros.data.ros_types import (CAMERA_INFO, IMAGE, ODOMETRY, camera_info_msg, image_msg, odometry_msg,
-                                       typestore)
+from sginit_ros.data.ros_types import (CAMERA_INFO, IMAGE, ODOMETRY, camera_info_msg, depth_image_msg, image_msg,
+                                       odometry_msg, path_msg, typestore)
+
+PATH = "nav_msgs/msg/Path"
 
 
 @dataclass
@@ -60,3 +64,41 @@ def write_frames_to_bag(source, out: str | Path, storage: str = "mcap", topics: 
             if progress:
                 progress(frame.index)
     return {"bag": str(out), "storage": storage, "messages": counts}
+
+
+def write_results_to_bag(out: str | Path, stamps_ns, T_world_cam, keyframe_depths: dict[int, np.ndarray],
+                         gt_poses=None, prefix: str = "/sginit", odom_frame: str = "odom",
+                         camera_frame: str = "camera_optical_frame") -> dict:
+    """A VO run's results as the node would publish them: Odometry per frame, the final
+    Path, keyframe depth (32FC1, metres) and ground truth when given. Never overwrites."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    out = Path(out)
+    if out.exists():
+        raise DataError(f"output {out} already exists; choose a new path (bags are never overwritten)")
+    ts = typestore()
+    topics = {"odometry": f"{prefix}/odometry", "path": f"{prefix}/path", "depth": f"{prefix}/keyframe_depth",
+              "gt": "/ground_truth/odom"}
+    counts = {t: 0 for t in topics.values()}
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        c_odom = writer.add_connection(topics["odometry"], ODOMETRY, typestore=ts)
+        c_path = writer.add_connection(topics["path"], PATH, typestore=ts)
+        c_depth = writer.add_connection(topics["depth"], IMAGE, typestore=ts)
+        c_gt = writer.add_connection(topics["gt"], ODOMETRY, typestore=ts) if gt_poses is not None else None
+        for i, (t, T) in enumerate(zip(stamps_ns, T_world_cam)):
+            t = int(t)
+            writer.write(c_odom, t, ts.serialize_cdr(odometry_msg(T, t, odom_frame, camera_frame), ODOMETRY))
+            counts[topics["odometry"]] += 1
+            if i in keyframe_depths:
+                inv = np.asarray(keyframe_depths[i], dtype=np.float64)
+                depth = np.where(np.isfinite(inv) & (inv > 0), 1.0 / np.maximum(inv, 1e-9), np.nan)
+                writer.write(c_depth, t, ts.serialize_cdr(depth_image_msg(depth, t, camera_frame), IMAGE))
+                counts[topics["depth"]] += 1
+            if c_gt is not None:
+                writer.write(c_gt, t, ts.serialize_cdr(odometry_msg(gt_poses[i], t, "world", camera_frame), ODOMETRY))
+                counts[topics["gt"]] += 1
+        if len(stamps_ns):
+            last = int(stamps_ns[-1])
+            writer.write(c_path, last, ts.serialize_cdr(path_msg(T_world_cam, stamps_ns, odom_frame), PATH))
+            counts[topics["path"]] += 1
+    return {"bag": str(out), "messages": {k: v for k, v in counts.items() if v or k != topics["gt"]}}

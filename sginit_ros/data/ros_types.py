@@ -63,6 +63,24 @@ def odometry_msg(T: np.ndarray, stamp_ns: int, frame_id: str, child_frame_id: st
         twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
 
 
+def depth_image_msg(depth: np.ndarray, stamp_ns: int, frame_id: str):
+    """32FC1 depth in metres (REP 118; NaN where unknown)."""
+    depth = np.ascontiguousarray(depth, dtype="<f4")
+    h, w = depth.shape
+    return _t(IMAGE)(header=header(stamp_ns, frame_id), height=h, width=w, encoding="32FC1", is_bigendian=0,
+                     step=4 * w, data=depth.view(np.uint8).reshape(-1))
+
+
+def path_msg(poses: np.ndarray, stamps_ns, frame_id: str):
+    types = typestore().types
+    out = []
+    for T, t in zip(poses, stamps_ns):
+        odom = odometry_msg(T, int(t), frame_id, "")
+        out.append(types["geometry_msgs/msg/PoseStamped"](header=odom.header, pose=odom.pose.pose))
+    return types["nav_msgs/msg/Path"](header=header(int(stamps_ns[-1]) if len(stamps_ns) else 0, frame_id),
+                                      poses=out)
+
+
 def pose_to_matrix(pose) -> np.ndarray:
     """geometry_msgs/Pose (either flavour) -> 4x4."""
     T = np.eye(4)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from sginit_ros.geometry.lie import se3_exp
+from sginit_ros.geometry.lie import se3_adjoint, se3_exp, se3_inv
 from sginit_ros.geometry.projective import pixel_grid, project_edges
 
 MIN_DISP, MAX_DISP = 1e-3, 1e3
@@ -126,21 +126,24 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     n = h * w
     E = len(ii)
     dt = poses.dtype
-    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid, jacobians=True)
+    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid, jacobians=True, jacobian_i=False)
     W = (weights * proj.valid[..., None]).reshape(E, n, 2)
     r = (targets - proj.coords).reshape(E, n, 2)
     r = torch.where(W > 0, r, torch.zeros_like(r))
-    Ji = proj.J_i.reshape(E, n, 2, 6)
     Jj = proj.J_j.reshape(E, n, 2, 6)
     Jd = proj.J_d.reshape(E, n, 2)
 
-    WJi, WJj = W[..., None] * Ji, W[..., None] * Jj
-    # Pose blocks and gradients per edge.
-    Hii = torch.einsum("enck,encl->ekl", WJi, Ji)
-    Hij = torch.einsum("enck,encl->ekl", WJi, Jj)
-    Hjj = torch.einsum("enck,encl->ekl", WJj, Jj)
-    gi = torch.einsum("enck,enc->ek", WJi, r)
-    gj = torch.einsum("enck,enc->ek", WJj, r)
+    # Per pixel J_i = -J_j Ad(G_ji), so frame i's blocks follow from frame j's per edge:
+    # Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj (half the per-pixel work).
+    Ad = se3_adjoint(poses[jj] @ se3_inv(poses[ii]))  # (E, 6, 6)
+    WJj = W[..., None] * Jj
+    WJt = WJj.reshape(E, 2 * n, 6).transpose(1, 2)
+    Hjj = WJt @ Jj.reshape(E, 2 * n, 6)
+    gj = (WJt @ r.reshape(E, 2 * n, 1))[..., 0]
+    AdT = Ad.transpose(1, 2)
+    Hij = -(AdT @ Hjj)
+    Hii = -(Hij @ Ad)
+    gi = -(AdT @ gj[..., None])[..., 0]
 
     H = torch.zeros(M, 6, M, 6, dtype=dt)
     g = torch.zeros(M, 6, dtype=dt)
@@ -171,8 +174,8 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
         ok = prior_ok.reshape(N, n).to(dt)
         C += alpha * ok
         bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
-    Ei = torch.einsum("enck,enc->enk", WJi, Jd)
-    Ej = torch.einsum("enck,enc->enk", WJj, Jd)
+    Ej = (WJj * Jd[..., None]).sum(2)  # (E, n, 6)
+    Ei = -(Ej @ Ad)
     # Pose-depth coupling per depth map k: only the poses of the edges leaving k touch it,
     # so E is kept as a few (n, 6) blocks per keyframe instead of a dense (N, n, 6M) array.
     blocks: dict[int, dict[int, torch.Tensor]] = {}

@@ -52,6 +52,7 @@ class SGInit:
         self.use_depth, self.use_pose, self.warmup_only = use_depth, use_pose, warmup_only
         self.fallback = DefaultInit()
         self.name = "sginit"
+        self.depth_from_prior = False  # whether the last keyframe's depth came from DepthNet
 
     @property
     def provides_pose(self) -> bool:
@@ -78,8 +79,10 @@ class SGInit:
 
     def keyframe(self, image, history, shape, initialized):
         G, disp = self.fallback.keyframe(image, history, shape, initialized)
+        self.depth_from_prior = False
         if self.warmup_only and initialized:
             return G, disp
+        self.depth_from_prior = self.use_depth
         if self.use_depth:
             disp = self.prior_inv_depth(image, shape)
         if self.use_pose and history and history[-1].image is not None:

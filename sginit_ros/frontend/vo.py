@@ -62,6 +62,7 @@ class Keyframe:
     disp: torch.Tensor  # (h, w) BA-grid inverse depth
     session: int
     flow_from_prev: np.ndarray | None = None  # motion-filter flow from the previous keyframe (full res)
+    disp_prior: torch.Tensor | None = None  # the priors' inverse depth, for the DBA's prior residual
 
 
 @dataclass
@@ -82,7 +83,7 @@ class VisualOdometry:
         self.s = self.cfg.ba_downsample
         self.grid_hw = (self.size[0] // self.s, self.size[1] // self.s)
         self._operator_arg = operator
-        self.ba_params = BAParams(iterations=self.cfg.ba_iterations)
+        self.ba_params = BAParams(iterations=self.cfg.ba_iterations, prior_weight=self.cfg.depth_prior_weight)
         self.motion_dis = make_dis(self.cfg.motion_filter_preset)
         self.reset()
 
@@ -231,6 +232,8 @@ class VisualOdometry:
                 and not getattr(self.initializer, "provides_pose", False):
             G = self._two_view_guess(history, check, G)
         kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session, flow_from_prev)
+        if self.cfg.depth_prior_weight > 0 and getattr(self.initializer, "depth_from_prior", False):
+            kf.disp_prior = disp.clone()
         self._next_id += 1
         self.keyframes[kf.id] = kf
         self.active.append(kf.id)
@@ -263,6 +266,7 @@ class VisualOdometry:
         G = torch.stack([self.keyframes[k].G for k in ids])
         disp = torch.stack([self.keyframes[k].disp for k in ids])
         images = {k: self.keyframes[k].image for k in ids}
+        prior = self._prior_stack(ids)
         grid = pixel_grid(*self.grid_hw)
         newest = ids[-1]
         valid_share = 0.0
@@ -272,7 +276,7 @@ class VisualOdometry:
             targets, weights = self.operator.targets(images, edges, induced, self._chain_flow)
             tw = torch.from_numpy(weights).double()
             G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed,
-                                  self.ba_params)
+                                  self.ba_params, prior)
             new_edges = [n for n, (i, j) in enumerate(edges) if newest in (i, j)]
             if new_edges:
                 valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
@@ -280,6 +284,14 @@ class VisualOdometry:
             self.keyframes[k].G = G[n]
             self.keyframes[k].disp = disp[n]
         return valid_share
+
+    def _prior_stack(self, ids: list[int]) -> torch.Tensor | None:
+        """(N, h, w) prior inverse depths of the window, NaN (no pull) where a keyframe has none."""
+        priors = [self.keyframes[k].disp_prior for k in ids]
+        if self.cfg.depth_prior_weight <= 0 or all(p is None for p in priors):
+            return None
+        none = torch.full(self.grid_hw, float("nan"), dtype=torch.float64)
+        return torch.stack([none if p is None else p for p in priors])
 
     def _two_view_guess(self, history, check, G_init: torch.Tensor) -> torch.Tensor:
         """Rotation and translation direction from the essential matrix of the motion-filter

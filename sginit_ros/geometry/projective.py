@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-from sginit_ros.geometry.lie import se3_adjoint, se3_inv, skew
+from sginit_ros.geometry.lie import se3_adjoint, se3_inv
 
 MIN_DEPTH = 0.05  # points closer than this (in map units) are invalid
 
@@ -32,10 +32,12 @@ class Projection:
 
 
 def project_edges(G_i: torch.Tensor, G_j: torch.Tensor, disp_i: torch.Tensor, intrinsics: torch.Tensor,
-                  grid: torch.Tensor | None = None, jacobians: bool = False) -> Projection:
+                  grid: torch.Tensor | None = None, jacobians: bool = False, jacobian_i: bool = True) -> Projection:
     """Project every pixel of frame i (inverse depth disp_i, (E, h, w)) into frame j.
 
     intrinsics: (4,) or (E, 4) fx, fy, cx, cy at the resolution of disp_i.
+    jacobian_i=False leaves J_i out: it is -J_j Ad(G_j G_i^-1), which a caller can
+    apply to J_j's accumulated blocks instead of to every pixel.
     """
     E, h, w = disp_i.shape
     if grid is None:
@@ -45,30 +47,35 @@ def project_edges(G_i: torch.Tensor, G_j: torch.Tensor, disp_i: torch.Tensor, in
     x = (grid[..., 0] - cx) / fx
     y = (grid[..., 1] - cy) / fy
     G_ji = G_j @ se3_inv(G_i)
+    # Written out per component: batched 3x3 / 2x3 matmuls over every pixel are many
+    # times slower on a CPU than these elementwise products (the BA's main cost).
     R = G_ji[:, :3, :3].reshape(E, 1, 1, 3, 3)
     t = G_ji[:, :3, 3].reshape(E, 1, 1, 3)
-    ray = torch.stack([x.expand(E, h, w), y.expand(E, h, w), torch.ones_like(disp_i)], -1)
-    P = (R @ ray[..., None])[..., 0] + t * disp_i[..., None]
-    Z = P[..., 2]
-    valid = (Z > MIN_DEPTH * disp_i.clamp(min=0)) & (Z > 1e-9) & (disp_i > 0)
+    d = disp_i
+    X = R[..., 0, 0] * x + R[..., 0, 1] * y + R[..., 0, 2] + t[..., 0] * d
+    Y = R[..., 1, 0] * x + R[..., 1, 1] * y + R[..., 1, 2] + t[..., 1] * d
+    Z = R[..., 2, 0] * x + R[..., 2, 1] * y + R[..., 2, 2] + t[..., 2] * d
+    valid = (Z > MIN_DEPTH * d.clamp(min=0)) & (Z > 1e-9) & (d > 0)
     Zs = torch.where(valid, Z, torch.ones_like(Z))
-    u = fx * P[..., 0] / Zs + cx
-    v = fy * P[..., 1] / Zs + cy
+    inv_z = 1.0 / Zs
+    u = fx * X * inv_z + cx
+    v = fy * Y * inv_z + cy
     out = Projection(torch.stack([u, v], -1), valid)
     if not jacobians:
         return out
+    a = fx * inv_z  # du/dX
+    b = fy * inv_z  # dv/dY
+    au = -a * X * inv_z  # du/dZ
+    bv = -b * Y * inv_z  # dv/dZ
     zero = torch.zeros_like(Zs)
-    inv_z = 1.0 / Zs
-    J_proj = torch.stack([
-        torch.stack([fx.expand_as(Zs) * inv_z, zero, -fx * P[..., 0] * inv_z ** 2], -1),
-        torch.stack([zero, fy.expand_as(Zs) * inv_z, -fy * P[..., 1] * inv_z ** 2], -1),
-    ], -2)  # (E, h, w, 2, 3)
-    eye = torch.eye(3, dtype=P.dtype, device=P.device)
-    dP_dxi = torch.cat([disp_i[..., None, None] * eye, -skew(P)], -1)  # (E, h, w, 3, 6)
-    out.J_j = J_proj @ dP_dxi
+    # d(u, v)/d(v_j, w_j): the projection Jacobian times dP/dxi = [d I | -skew(P)].
+    row_u = torch.stack([a * d, zero, au * d, au * Y, a * Z - au * X, -a * Y], -1)
+    row_v = torch.stack([zero, b * d, bv * d, bv * Y - b * Z, -bv * X, b * X], -1)
+    out.J_j = torch.stack([row_u, row_v], -2)  # (E, h, w, 2, 6)
     # A left perturbation of G_i acts on the point in frame j through -Ad(G_ji).
-    out.J_i = -(out.J_j @ se3_adjoint(G_ji).reshape(E, 1, 1, 6, 6))
-    out.J_d = (J_proj @ t[..., None])[..., 0]
+    if jacobian_i:
+        out.J_i = -(out.J_j.reshape(E, -1, 6) @ se3_adjoint(G_ji)).reshape(E, h, w, 2, 6)
+    out.J_d = torch.stack([a * t[..., 0] + au * t[..., 2], b * t[..., 1] + bv * t[..., 2]], -1)
     return out
 
 

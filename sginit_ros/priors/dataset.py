@@ -36,9 +36,11 @@ class Sequence:
     name: str
 
 
-def load_sequence(spec: str, size: tuple[int, int], zero_shot: str | None = None, zero_shot_kind: str = "auto",
+def load_sequence(spec, size: tuple[int, int], zero_shot: str | None = None, zero_shot_kind: str = "auto",
                   progress=None) -> Sequence:
-    source = open_training_source(spec)
+    """spec: an input string (see open_training_source) or an opened frame source."""
+    source = open_training_source(spec) if isinstance(spec, str) else spec
+    spec = spec if isinstance(spec, str) else getattr(spec, "name", type(spec).__name__)
     images, K = [], None
     for frame in source:
         f = resize_frame(frame, size)

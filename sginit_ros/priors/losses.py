@@ -82,13 +82,37 @@ def _pair_loss(z_a, z_b, p_a, p_b, ratio: float):
     return torch.where(label != 0, ranked, equal).mean()
 
 
+def _standardised(z: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """Log-depth per image to zero mean and unit spread over valid pixels. The pair loss
+    keeps falling as ranked pairs move apart, so on raw log-depth it pays to exaggerate
+    contrasts (measured: the ground at the near bound and the facades at the far bound
+    scored better than the true depth); standardised, a map cannot gain by stretching."""
+    m = ok.to(z.dtype)
+    n = m.sum(1, keepdim=True).clamp(min=1)
+    mu = (z * m).sum(1, keepdim=True) / n
+    sd = (((z - mu) ** 2 * m).sum(1, keepdim=True) / n).sqrt()
+    return (z - mu) / (sd + 1e-6)
+
+
+def scale_invariant_log_loss(depth: torch.Tensor, pseudo_depth: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Eigen et al.'s scale-invariant log error (lambda = 1): the variance over valid pixels
+    of log(depth) - log(pseudo). Beyond SC-Depth V3: ranking and normals alone let the
+    facades drift to the far bound here (docs/RESULTS.md)."""
+    b = depth.shape[0]
+    m = valid.reshape(b, -1).to(depth.dtype)
+    r = (torch.log(depth.clamp(min=1e-3)) - torch.log(pseudo_depth.clamp(min=1e-3))).reshape(b, -1)
+    n = m.sum(1).clamp(min=1)
+    mu = (r * m).sum(1) / n
+    return ((((r - mu[:, None]) ** 2) * m).sum(1) / n).mean()
+
+
 def ranking_loss(depth: torch.Tensor, pseudo_depth: torch.Tensor, valid: torch.Tensor, pairs: int = 3000,
                  ratio: float = 0.15, generator: torch.Generator | None = None) -> torch.Tensor:
     """Random global pairs plus edge-guided pairs straddling pseudo-depth edges."""
     b, _, h, w = depth.shape
-    z = torch.log(depth.clamp(min=1e-3)).reshape(b, -1)
-    p = pseudo_depth.reshape(b, -1)
     ok = valid.reshape(b, -1)
+    z = _standardised(torch.log(depth.clamp(min=1e-3)).reshape(b, -1), ok)
+    p = pseudo_depth.reshape(b, -1)
     losses = []
     for k in range(b):
         idx = torch.nonzero(ok[k]).squeeze(1)

@@ -12,6 +12,8 @@ from sginit_ros.geometry.lie import so3_exp
 from sginit_ros.priors.resnet import ENCODER_CHANNELS, ResnetEncoder
 
 POSE_FORMATS = ("axisangle_translation", "translation_euler")
+# Monodepth2 and SC-Depth scale the whole 6-vector by 0.01; their released weights need it.
+RELEASED_TRANSLATION_SCALE = 0.01
 
 
 class PoseDecoder(nn.Module):
@@ -31,7 +33,7 @@ class PoseDecoder(nn.Module):
             x = conv(x)
             if k < 3:
                 x = self.relu(x)
-        # small initial motions keep the first training steps stable
+        # small initial rotations keep the first training steps stable
         return 0.01 * x.mean((2, 3))[:, :6]
 
 
@@ -61,15 +63,28 @@ def vector_to_transform(vec: torch.Tensor, pose_format: str = "axisangle_transla
 
 
 class PoseNet(nn.Module):
-    def __init__(self, pose_format: str = "axisangle_translation"):
+    """translation_scale multiplies the translation part of the head's output.
+    The released networks use 0.01 (the same as the rotation); trained from
+    scratch on a short budget that keeps the translation ~100x below a metric
+    step for thousands of steps, so the depth collapses onto its lower bound to
+    compensate. `sginit train` therefore uses 1.0 (see TrainConfig)."""
+
+    def __init__(self, pose_format: str = "axisangle_translation",
+                 translation_scale: float = RELEASED_TRANSLATION_SCALE):
         super().__init__()
         if pose_format not in POSE_FORMATS:
             raise ValueError(f"unknown pose format {pose_format!r}")
         self.pose_format = pose_format
+        self.translation_gain = translation_scale / RELEASED_TRANSLATION_SCALE
         self.encoder = ResnetEncoder(2)
         self.decoder = PoseDecoder()
 
     def forward(self, img_a: torch.Tensor, img_b: torch.Tensor) -> torch.Tensor:
         """B×4×4 T_b_a from two B×3×H×W images in [0, 1]."""
         vec = self.decoder(self.encoder(torch.cat([img_a, img_b], 1))[-1])
+        if self.translation_gain != 1.0:
+            t = slice(3, 6) if self.pose_format == "axisangle_translation" else slice(0, 3)
+            gain = torch.ones(6, dtype=vec.dtype, device=vec.device)
+            gain[t] = self.translation_gain
+            vec = vec * gain
         return vector_to_transform(vec, self.pose_format)

@@ -20,7 +20,8 @@ from sginit_ros.priors.api import resolve_device
 from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsMeta, PriorsError, load_checkpoint, new_checkpoint
 from sginit_ros.priors.dataset import TripletDataset, load_sequence
 from sginit_ros.priors.depth_net import SCALES, sigmoid_to_inv_depth
-from sginit_ros.priors.losses import edge_aware_smoothness, min_reprojection_loss, normal_loss, ranking_loss
+from sginit_ros.priors.losses import (edge_aware_smoothness, min_reprojection_loss, normal_loss, ranking_loss,
+                                     scale_invariant_log_loss)
 from sginit_ros.priors.reprojection import warp_source
 
 
@@ -38,12 +39,16 @@ class TrainConfig:
     zero_shot_kind: str = "auto"
     device: str = "cpu"
     resume: str | None = None
+    init_from: str | None = None  # start from these weights with a fresh optimizer (fine-tuning)
+    checkpoint_every_epoch: bool = True  # False: only the final weights, no .resume.pt (short fine-tuning)
     imagenet: str | None = None
     min_depth: float = 0.1
     max_depth: float = 100.0
+    translation_scale: float = 1.0  # PoseNet translation gain; 0.01 (Monodepth2's) learns far too slowly here
     smoothness: float = 1e-4  # paper IV-C
     normal_weight: float = 0.1
     rank_weight: float = 0.1
+    si_weight: float = 0.0  # scale-invariant log loss against the pseudo-depth (beyond SC-Depth V3)
     jitter: bool = True
     flip: bool = True
     seed: int = 0
@@ -95,6 +100,9 @@ class PriorsModel(nn.Module):
             out["normal"] = normal_loss(depth0, pseudo.clamp(min=1e-3), valid, K)
             out["rank"] = ranking_loss(depth0, pseudo, valid)
             total = total + cfg.normal_weight * out["normal"] + cfg.rank_weight * out["rank"]
+            if cfg.si_weight > 0:
+                out["si_log"] = scale_invariant_log_loss(depth0, pseudo, valid)
+                total = total + cfg.si_weight * out["si_log"]
         out["loss"] = total
         return out
 
@@ -137,13 +145,21 @@ def weights_checksum(model: nn.Module) -> float:
 
 
 def _initial_checkpoint(cfg: TrainConfig) -> tuple[PriorsCheckpoint, int, int, dict | None]:
-    meta = PriorsMeta(height=cfg.size[0], width=cfg.size[1], min_depth=cfg.min_depth, max_depth=cfg.max_depth)
+    meta = PriorsMeta(height=cfg.size[0], width=cfg.size[1], min_depth=cfg.min_depth, max_depth=cfg.max_depth,
+                      translation_scale=cfg.translation_scale)
     if cfg.resume:
         ckpt = load_checkpoint(cfg.resume)
         if (ckpt.meta.height, ckpt.meta.width) != tuple(cfg.size):
             raise PriorsError(f"{cfg.resume} was trained at {ckpt.meta.height}x{ckpt.meta.width}, "
                               f"not {cfg.size[0]}x{cfg.size[1]}; pass --size to match")
         return ckpt, ckpt.meta.epoch, ckpt.meta.step, ckpt.optimizer
+    if cfg.init_from:
+        ckpt = load_checkpoint(cfg.init_from)
+        if (ckpt.meta.height, ckpt.meta.width) != tuple(cfg.size):
+            raise PriorsError(f"{cfg.init_from} works at {ckpt.meta.height}x{ckpt.meta.width}, "
+                              f"not {cfg.size[0]}x{cfg.size[1]}")
+        ckpt.meta.source = f"fine-tuned from {cfg.init_from}"
+        return ckpt, 0, 0, None
     ckpt = new_checkpoint(meta)
     if cfg.imagenet:
         ckpt.depth_net.encoder.load_imagenet(cfg.imagenet)
@@ -163,7 +179,8 @@ def _check_output(cfg: TrainConfig) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
 
 
-def train(cfg: TrainConfig, log=print) -> dict:
+def train(cfg: TrainConfig, log=print, sources: list | None = None) -> dict:
+    """sources: opened frame sources to train on instead of loading cfg.inputs."""
     rank, world, local_rank = _distributed()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -176,7 +193,7 @@ def train(cfg: TrainConfig, log=print) -> dict:
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     torch.manual_seed(cfg.seed)
     sequences = [load_sequence(spec, cfg.size, cfg.zero_shot[i] if cfg.zero_shot else None, cfg.zero_shot_kind)
-                 for i, spec in enumerate(cfg.inputs)]
+                 for i, spec in enumerate(sources if sources is not None else cfg.inputs)]
     dataset = TripletDataset(sequences)
     ckpt, epoch0, step, opt_state = _initial_checkpoint(cfg)
     ckpt.meta.train_config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
@@ -237,7 +254,7 @@ def train(cfg: TrainConfig, log=print) -> dict:
                     bar.update(1)
                     bar.set_postfix(loss=f"{row['loss']:.4f}", photo=f"{row['photo']:.4f}")
             epoch += 1
-            if rank == 0:
+            if rank == 0 and (cfg.checkpoint_every_epoch or step >= total_steps):
                 _save(ckpt, model, optim, cfg, epoch, step)
     finally:
         if bar is not None:
@@ -266,6 +283,7 @@ def _save(ckpt: PriorsCheckpoint, model: PriorsModel, optim, cfg: TrainConfig, e
     ckpt.depth_net, ckpt.pose_net = model.depth_net, model.pose_net
     ckpt.meta.epoch, ckpt.meta.step = epoch, step
     ckpt.optimizer = optim.state_dict()
-    ckpt.save(resume_path(cfg.out), half=False, with_optimizer=True)
+    if cfg.checkpoint_every_epoch:
+        ckpt.save(resume_path(cfg.out), half=False, with_optimizer=True)
     ckpt.save(cfg.out, half=cfg.half)
 

@@ -84,7 +84,12 @@ def simulate_relative_depth(depth: np.ndarray, rng: np.random.Generator, max_dep
     coarse = rng.normal(0, 1, (4, 8)).astype(np.float32)
     warp = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
     disp = disp * (1.0 + 0.08 * warp)  # low-frequency distortion
-    disp = disp * (1.0 + 0.03 * rng.normal(0, 1, disp.shape).astype(np.float32))
+    # Relative-depth networks err smoothly, not per pixel: white noise would make the
+    # surface normals of the map (the normal loss's target) meaningless.
+    sigma = max(1.5, w / 160.0)
+    noise = cv2.GaussianBlur(rng.normal(0, 1, disp.shape).astype(np.float32), (0, 0), sigmaX=sigma)
+    noise /= max(float(noise.std()), 1e-6)
+    disp = disp * (1.0 + 0.03 * noise)
     scale, shift = rng.uniform(0.5, 2.0), rng.uniform(0.0, 0.3) * float(np.median(disp))
     return np.clip(scale * disp + shift, 1e-4, None).astype(np.float32)
 

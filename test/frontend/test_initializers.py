@@ -73,3 +73,24 @@ def test_sginit_motion_filter_starts_from_the_prior_induced_flow(priors):
         vo.track(f)
     assert vo.initialized and calls, "the motion filter never asked the priors for a flow guess"
     assert original(vo.keyframes[vo.active[-1]], vo.keyframes[vo.active[-1]].image, vo.K_ba).shape == (*vo.grid_hw, 2)
+
+
+def test_depth_prior_residual_pulls_keyframe_depth_towards_depthnet(priors):
+    src = list(SyntheticSource("urban", frames=14, seed=7, size=(96, 320)))
+
+    def gap(weight):
+        cfg = from_flat({"frontend.depth_prior_weight": weight}, base=_cfg("sginit"))
+        vo = build_vo(cfg, priors)
+        for f in src:
+            vo.track(f)
+        kfs = [k for k in vo.keyframes.values() if k.disp_prior is not None]
+        if weight == 0:
+            assert not kfs  # no prior is kept when the residual is off
+            kfs = list(vo.keyframes.values())
+            return float(np.mean([(k.disp - priors.inv_depth(k.image, size=vo.grid_hw)[0, 0].double()).abs().mean()
+                                  for k in kfs if k.image is not None]))
+        assert len(kfs) == len(vo.keyframes) >= 4
+        return float(np.mean([(k.disp - k.disp_prior).abs().mean() for k in kfs]))
+
+    free, pulled = gap(0.0), gap(1e6)
+    assert pulled < 0.2 * free, (free, pulled)

@@ -3,7 +3,7 @@ import torch
 
 from sginit_ros.data.kitti import KittiOdometry
 from sginit_ros.eval.photometric import perturbation
-from sginit_ros.priors.losses import normal_loss, photometric_error, ranking_loss, ssim
+from sginit_ros.priors.losses import normal_loss, photometric_error, ranking_loss, scale_invariant_log_loss, ssim
 from sginit_ros.priors.reprojection import warp_source
 
 
@@ -48,3 +48,19 @@ def test_zero_shot_terms_vanish_for_scaled_ground_truth_and_grow_when_inverted()
     same = float(ranking_loss(3.0 * depth, depth, valid))
     flipped = float(ranking_loss(1.0 / depth, depth, valid))
     assert flipped > 3 * same
+    assert float(scale_invariant_log_loss(3.0 * depth, depth, valid)) < 1e-8
+    assert float(scale_invariant_log_loss(1.0 / depth, depth, valid)) > 0.1
+
+
+def test_ranking_loss_gains_nothing_from_exaggerated_contrast():
+    # Same order, stretched log-depth: the raw pair loss preferred it to the truth,
+    # which drove the trained maps to both ends of the depth range.
+    h, w = 32, 48
+    v = torch.arange(h).float()[:, None].expand(h, w)
+    depth = (30.0 / (1.0 + v)).expand(1, 1, h, w).contiguous()
+    valid = torch.ones_like(depth, dtype=torch.bool)
+
+    def loss(d):
+        return float(ranking_loss(d, depth, valid, generator=torch.Generator().manual_seed(3)))
+
+    assert abs(loss(depth ** 3) - loss(depth)) < 1e-4

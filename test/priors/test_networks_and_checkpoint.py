@@ -64,6 +64,21 @@ def test_checkpoint_round_trip_full_and_half(checkpoint, tmp_path):
         assert torch.allclose(disp, ref_disp, atol=tol) and torch.allclose(pose, ref_pose, atol=tol)
 
 
+def test_translation_scale_gains_translation_only_and_survives_the_checkpoint(checkpoint, tmp_path):
+    images = torch.rand(2, 3, *SIZE)
+    _, released = _outputs(checkpoint, images)
+    scaled = new_checkpoint(PriorsMeta(height=SIZE[0], width=SIZE[1], translation_scale=1.0))
+    scaled.pose_net.load_state_dict(checkpoint.pose_net.state_dict())
+    scaled.depth_net.load_state_dict(checkpoint.depth_net.state_dict())
+    scaled.save(tmp_path / "t.pt")
+    loaded = load_checkpoint(tmp_path / "t.pt")
+    assert loaded.meta.translation_scale == 1.0
+    _, pose = _outputs(loaded, images)
+    assert torch.allclose(pose[:, :3, :3], released[:, :3, :3], atol=1e-6)
+    assert torch.allclose(pose[:, :3, 3], 100 * released[:, :3, 3], rtol=1e-4, atol=1e-7)
+    assert released[:, :3, 3].abs().max() > 1e-5  # the comparison is not between zeros
+
+
 def test_priors_api_shapes_and_chain(checkpoint, tmp_path):
     path = tmp_path / "p.pt"
     checkpoint.save(path)

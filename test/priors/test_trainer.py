@@ -36,10 +36,13 @@ def test_loss_falls_over_30_steps_and_resume_continues(tiny_synth, tmp_path):
 
     out = tmp_path / "p.pt"
     # the drive six times over: 30 steps are one epoch, so one checkpoint write
+    # Monodepth2's small pose output scale: with the default 1.0 the photometric loss stays
+    # flat for the first few hundred steps (measured on the demo recipe), far more than 30.
     cfg = TrainConfig(inputs=[str(tiny_synth)] * 6, out=str(out), size=(64, 192), epochs=100, max_steps=30, batch=2,
-                      lr=5e-4, jitter=False, flip=False, seed=3)
+                      lr=5e-4, jitter=False, flip=False, seed=3, translation_scale=0.01)
     torch.manual_seed(cfg.seed)  # the trainer's own start: same seed, same initial weights
-    before = _fixed_batch_photo(new_checkpoint(PriorsMeta(height=64, width=192)), tiny_synth)
+    before = _fixed_batch_photo(new_checkpoint(PriorsMeta(height=64, width=192, translation_scale=cfg.translation_scale)),
+                                tiny_synth)
     summary = train(cfg, log=lambda m: None)
     rows = list(csv.DictReader(open(tmp_path / "p.csv")))
     assert len(rows) == 30 and summary["steps"] == 30

@@ -1,0 +1,131 @@
+"""`sginit bench --suite NAME`: the paper's ablation (Tables I, IV, V) on our
+benchmarks: every initialisation mode on held-out synthetic drives (and
+../shared/data/kitti_seq_a), for one or more priors checkpoints.
+
+Frames are rendered once per drive and reused by every mode, so `fps` is the
+VO's own speed (prior inference included), not the renderer's."""
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from sginit_ros.config import INIT_MODES, SginitConfig
+from sginit_ros.data.frame import DataError
+
+PRESETS = ("urban", "fast", "turns", "dynamic", "lowtexture")
+PRIOR_FREE_MODES = ("default", "default_cv")
+FAILURE_PCT = 5.0  # ATE-dagger above this % of the path length counts as a failure (issue 7)
+KITTI_SEQ_A = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_seq_a"
+
+
+@dataclass(frozen=True)
+class Suite:
+    presets: tuple[str, ...]
+    seeds: tuple[int, ...]  # held out: the demo priors train on seeds 100 and 101
+    frames: int
+    modes: tuple[str, ...]
+    kitti: bool
+
+
+SUITES = {
+    "quick": Suite(("urban", "fast", "turns"), (1,), 60, ("default", "sginit", "posenet_only"), False),
+    "paper": Suite(PRESETS, (1, 2, 3), 100, INIT_MODES, True),
+}
+
+
+class _Frames:
+    """A rendered drive held in memory with its ground truth."""
+
+    def __init__(self, name: str, frames: list, gt_poses: np.ndarray):
+        self.name, self.frames, self.gt_poses = name, frames, gt_poses
+
+    def __iter__(self):
+        return iter(self.frames)
+
+
+def _drives(suite: Suite, size: tuple[int, int], progress=None):
+    from sginit_ros.data.synthetic import SyntheticSource
+
+    for preset in suite.presets:
+        for seed in suite.seeds:
+            src = SyntheticSource(preset, frames=suite.frames, seed=seed, size=size)
+            yield _Frames(f"{preset}/{seed}", list(src), src.gt_poses)
+            if progress:
+                progress(f"rendered {preset}/{seed}")
+    if suite.kitti:
+        if not KITTI_SEQ_A.is_dir():
+            raise DataError(f"{KITTI_SEQ_A} not found (the paper suite includes kitti_seq_a)")
+        from sginit_ros.pipeline import open_source
+
+        src = open_source(KITTI_SEQ_A)
+        yield _Frames("kitti_seq_a", list(src), src.gt_poses)
+
+
+def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
+    from sginit_ros.eval.trajectory_metrics import trajectory_errors
+    from sginit_ros.pipeline import build_vo
+
+    vo = build_vo(cfg, priors)
+    t = time.perf_counter()
+    lost = 0
+    for frame in drive:
+        lost += vo.track(frame).status.value == "lost"
+    traj = vo.finish()
+    seconds = time.perf_counter() - t
+    err = trajectory_errors(drive.gt_poses, traj.T_world_cam)
+    pct = 100 * err["ate_sim3"] / max(err["path_length_m"], 1e-9)
+    return {"ate": round(err["ate"], 4), "ate_sim3": round(err["ate_sim3"], 4), "ate_sim3_pct": round(pct, 3),
+            "lost_frames": int(lost), "failed": bool(pct > FAILURE_PCT or lost > 0),
+            "fps": round(len(traj.stamps_ns) / seconds, 2)}
+
+
+def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = None, progress=None) -> list[dict]:
+    """Rows (sequence, mode, priors label, metrics). Modes that need priors run
+    once per checkpoint; the prior-free modes run once."""
+    from sginit_ros.priors.api import Priors
+
+    cfg = cfg or SginitConfig()
+    needs = [m for m in suite.modes if m not in PRIOR_FREE_MODES]
+    if needs and not priors:
+        raise DataError(f"modes {', '.join(needs)} need --priors LABEL=CKPT")
+    loaded = {label: Priors.from_file(path, cfg.device) for label, path in priors.items()}
+    size = (cfg.frontend.image_height, cfg.frontend.image_width)
+    rows = []
+    for drive in _drives(suite, size, progress):
+        for mode in suite.modes:
+            for label, pri in ([("-", None)] if mode in PRIOR_FREE_MODES else loaded.items()):
+                run_cfg = replace(cfg, init=replace(cfg.init, mode=mode))
+                rows.append({"sequence": drive.name, "mode": mode, "priors": label, **_run_one(drive, run_cfg, pri)})
+                if progress:
+                    r = rows[-1]
+                    progress(f"{drive.name} {mode} {label}: ATE-dagger {r['ate_sim3']} m ({r['ate_sim3_pct']}%)")
+    return rows
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """One row per (group, mode, priors): medians over seeds, failure counts."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["sequence"].split("/")[0], r["mode"], r["priors"]), []).append(r)
+    out = []
+    for (group, mode, label), rs in groups.items():
+        out.append({"group": group, "mode": mode, "priors": label, "runs": len(rs),
+                    "ate": round(statistics.median(r["ate"] for r in rs), 3),
+                    "ate_sim3": round(statistics.median(r["ate_sim3"] for r in rs), 3),
+                    "ate_sim3_pct": round(statistics.median(r["ate_sim3_pct"] for r in rs), 2),
+                    "failures": sum(r["failed"] for r in rs),
+                    "fps": round(statistics.median(r["fps"] for r in rs), 1)})
+    return out
+
+
+def markdown_table(summary: list[dict]) -> str:
+    lines = ["| sequence | mode | priors | runs | ATE (m) | ATE† (m) | ATE† % path | failures | fps |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for s in summary:
+        lines.append(f"| {s['group']} | {s['mode']} | {s['priors']} | {s['runs']} | {s['ate']} | {s['ate_sim3']} | "
+                     f"{s['ate_sim3_pct']} | {s['failures']} | {s['fps']} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,33 @@
+"""`sginit bench`: every requested mode runs on each drive; failures and medians are counted right."""
+import pytest
+import torch
+
+from sginit_ros import ablation
+from sginit_ros.config import SginitConfig, from_flat
+from sginit_ros.data.frame import DataError
+from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
+
+
+def test_suite_runs_each_mode_once_per_checkpoint_and_summarises(tmp_path):
+    torch.manual_seed(0)
+    ckpt = tmp_path / "p.pt"
+    new_checkpoint(PriorsMeta(height=64, width=192, translation_scale=1.0)).save(ckpt)
+    cfg = from_flat({"frontend.image_height": 96, "frontend.image_width": 320, "frontend.warmup_keyframes": 3,
+                     "frontend.window_keyframes": 4}, base=SginitConfig())
+    suite = ablation.Suite(("urban",), (1,), 10, ("default", "posenet_only"), False)
+    rows = ablation.run_suite(suite, {"a": str(ckpt), "b": str(ckpt)}, cfg)
+    assert [(r["mode"], r["priors"]) for r in rows] == [("default", "-"), ("posenet_only", "a"), ("posenet_only", "b")]
+    assert rows[1]["ate_sim3"] == rows[2]["ate_sim3"]  # same checkpoint, same drive: same result
+    for r in rows:
+        assert r["failed"] == (r["ate_sim3_pct"] > ablation.FAILURE_PCT or r["lost_frames"] > 0) and r["fps"] > 0
+    table = ablation.markdown_table(ablation.summarise(rows))
+    assert table.count("\n") == 2 + 3 and "| urban | posenet_only | b | 1 |" in table
+    with pytest.raises(DataError, match="need --priors"):
+        ablation.run_suite(suite, {}, cfg)
+
+
+def test_summary_takes_medians_and_counts_failures():
+    rows = [{"sequence": f"fast/{s}", "mode": "sginit", "priors": "g", "ate": a, "ate_sim3": a, "ate_sim3_pct": p,
+             "failed": p > 5, "fps": 10.0, "lost_frames": 0} for s, a, p in ((1, 1.0, 2.0), (2, 3.0, 9.0), (3, 2.0, 4.0))]
+    (s,) = ablation.summarise(rows)
+    assert s["ate_sim3"] == 2.0 and s["ate_sim3_pct"] == 4.0 and s["failures"] == 1 and s["runs"] == 3
