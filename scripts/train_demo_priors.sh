@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Trains the demo priors checkpoint shipped in sginit_ros/models/ from scratch
-# on this CPU (about 60 minutes on an idle 2-core machine). Training seeds 100 and 101 of every
+# on this CPU (4 epochs, 1980 steps: 46 minutes measured while other work shared the CPU; 1.04 s/step idle).
+# Training seeds 100 and 101 of every
 # preset; benchmarks use seeds 1-3 and the demo seed 9001, never these.
 # Usage: scripts/train_demo_priors.sh WORKDIR OUT.pt
 set -euo pipefail
@@ -16,4 +17,4 @@ for preset in urban turns fast dynamic lowtexture; do
   done
 done
 $sginit train --input "${inputs[@]}" --zero-shot "${guides[@]}" --size 96x320 --batch 4 \
-  --epochs 7 --lr-step-epochs 6 --lr 1e-4 --si-weight 0.5 --seed 0 --half --out "$out" "${@:3}"
+  --epochs 4 --lr 1e-4 --si-weight 0.5 --seed 0 --half --out "$out" "${@:3}"

@@ -53,9 +53,10 @@ def _drives(suite: Suite, size: tuple[int, int], progress=None):
     for preset in suite.presets:
         for seed in suite.seeds:
             src = SyntheticSource(preset, frames=suite.frames, seed=seed, size=size)
-            yield _Frames(f"{preset}/{seed}", list(src), src.gt_poses)
+            frames = list(src)
             if progress:
                 progress(f"rendered {preset}/{seed}")
+            yield _Frames(f"{preset}/{seed}", frames, src.gt_poses)
     if suite.kitti:
         if not KITTI_SEQ_A.is_dir():
             raise DataError(f"{KITTI_SEQ_A} not found (the paper suite includes kitti_seq_a)")

@@ -180,7 +180,7 @@ def _add_demo(sub):
                        description="Render a held-out synthetic drive that starts with a sharp turn, convert "
                                    "it to a rosbag2, read it back, check the ground truth photometrically, run "
                                    "the VO with the default initialisation and (with the shipped demo priors) "
-                                   "SG-Init, and write the ATE table, trajectories.png, depth.png, TUM files and "
+                                   "SG-Init and depth_only, and write the ATE table, trajectories.png, depth.png, TUM files and "
                                    "a bag of each run's outputs. Needs no arguments.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("demo_output"),

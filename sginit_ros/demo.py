@@ -4,7 +4,7 @@ embedded held-out synthetic drive (no arguments, no downloads).
 render (KITTI layout) -> kitti2bag (rosbag2/MCAP) -> BagSource read-back
 checked against the folder -> photometric check of the ground truth -> previews
 -> the VO on the bag with the default initialisation and, with the shipped demo
-priors, with SG-Init: TUM/KITTI trajectory files, an ATE table, a plot of both
+priors, with SG-Init and with its depth prior alone (depth_only): TUM/KITTI trajectory files, an ATE table, a plot of both
 runs against ground truth (trajectories.png), a depth figure (depth.png) and a
 bag of each run's outputs (Odometry, Path, keyframe depth, ground truth).
 """
@@ -187,7 +187,8 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
         round_trip = _check_round_trip(folder, bag)
     photometric = _photometric(folder, list(range(0, frames - 1, max(1, frames // 6))))
     preview = _write_preview(folder, run)
-    modes = ["default"] + (["sginit"] if DEMO_PRIORS.is_file() else [])
+    # depth_only too: it separates what the depth prior and the pose prior each bring
+    modes = ["default"] + (["sginit", "depth_only"] if DEMO_PRIORS.is_file() else [])
     runs = {mode: _run_vo(run, progress_factory, frames, mode) for mode in modes}
     table = _table(runs)
     (run / "ate_table.md").write_text(table + "\n")
