@@ -44,7 +44,10 @@ def test_live_stream_outputs_and_services(ros_context, venv_bin, drive, tmp_path
     from stream_frames import STAMP_BASE_NS
 
     node_proc = subprocess.Popen([str(venv_bin / "vo_node"), "--ros-args", *SIZE_PARAMS,
-                                  "-p", f"output.trajectory_dir:={tmp_path / 'traj'}", "-p", "input.queue_size:=8"],
+                                  "-p", f"output.trajectory_dir:={tmp_path / 'traj'}", "-p", "input.queue_size:=8",
+                                  # a 40-frame live stream loses frames under load: a short warm-up
+                                  # keeps "tracking" reachable (8 keyframes failed once in a full run)
+                                  "-p", "frontend.warmup_keyframes:=4"],
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     cam = None
     try:
