@@ -8,8 +8,8 @@ from typing import Callable
 import numpy as np
 
 from sginit_ros.data.frame import DataError
-from sginit_ros.data.ros_types import (CAMERA_INFO, IMAGE, ODOMETRY, camera_info_msg, depth_image_msg, image_msg,
-                                       odometry_msg, path_msg, typestore)
+from sginit_ros.data.ros_types import (CAMERA_INFO, IMAGE, ODOMETRY, camera_info_msg, depth_from_inv_depth,
+                                       depth_image_msg, image_msg, odometry_msg, path_msg, typestore)
 
 PATH = "nav_msgs/msg/Path"
 
@@ -90,8 +90,7 @@ def write_results_to_bag(out: str | Path, stamps_ns, T_world_cam, keyframe_depth
             writer.write(c_odom, t, ts.serialize_cdr(odometry_msg(T, t, odom_frame, camera_frame), ODOMETRY))
             counts[topics["odometry"]] += 1
             if i in keyframe_depths:
-                inv = np.asarray(keyframe_depths[i], dtype=np.float64)
-                depth = np.where(np.isfinite(inv) & (inv > 0), 1.0 / np.maximum(inv, 1e-9), np.nan)
+                depth = depth_from_inv_depth(keyframe_depths[i])
                 writer.write(c_depth, t, ts.serialize_cdr(depth_image_msg(depth, t, camera_frame), IMAGE))
                 counts[topics["depth"]] += 1
             if c_gt is not None:

@@ -63,6 +63,14 @@ def odometry_msg(T: np.ndarray, stamp_ns: int, frame_id: str, child_frame_id: st
         twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
 
 
+def depth_from_inv_depth(inv: np.ndarray) -> np.ndarray:
+    """float32 depth with NaN where the inverse depth is unusable (REP 118)."""
+    inv = np.asarray(inv, dtype=np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(np.isfinite(inv) & (inv > 1e-6), 1.0 / inv, np.nan)
+    return depth.astype(np.float32)
+
+
 def depth_image_msg(depth: np.ndarray, stamp_ns: int, frame_id: str):
     """32FC1 depth in metres (REP 118; NaN where unknown)."""
     depth = np.ascontiguousarray(depth, dtype="<f4")

@@ -52,7 +52,6 @@ class SGInit:
         self.use_depth, self.use_pose, self.warmup_only = use_depth, use_pose, warmup_only
         self.fallback = DefaultInit()
         self.name = "sginit"
-        self.depth_from_prior = False  # whether the last keyframe's depth came from DepthNet
 
     @property
     def provides_pose(self) -> bool:
@@ -74,16 +73,18 @@ class SGInit:
         T_last_new = self.priors.relative_pose(last.image, image)[0].cpu()
         return torch.linalg.inv(T_last_new) @ last.G  # world->new = (new<-last)(last<-world)
 
+    def gives_prior_depth(self, initialized: bool) -> bool:
+        """Whether keyframe() takes DepthNet's inverse depth at this stage of the map."""
+        return self.use_depth and not (self.warmup_only and initialized)
+
     def prior_inv_depth(self, image, shape) -> torch.Tensor:
         return self.priors.inv_depth(image, size=shape)[0, 0].double().cpu()
 
     def keyframe(self, image, history, shape, initialized):
         G, disp = self.fallback.keyframe(image, history, shape, initialized)
-        self.depth_from_prior = False
         if self.warmup_only and initialized:
             return G, disp
-        self.depth_from_prior = self.use_depth
-        if self.use_depth:
+        if self.gives_prior_depth(initialized):
             disp = self.prior_inv_depth(image, shape)
         if self.use_pose and history and history[-1].image is not None:
             G = self._pose_after(history[-1], image)

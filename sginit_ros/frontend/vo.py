@@ -232,7 +232,8 @@ class VisualOdometry:
                 and not getattr(self.initializer, "provides_pose", False):
             G = self._two_view_guess(history, check, G)
         kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session, flow_from_prev)
-        if self.cfg.depth_prior_weight > 0 and getattr(self.initializer, "depth_from_prior", False):
+        gives_prior = getattr(self.initializer, "gives_prior_depth", None)
+        if self.cfg.depth_prior_weight > 0 and gives_prior is not None and gives_prior(self.initialized):
             kf.disp_prior = disp.clone()
         self._next_id += 1
         self.keyframes[kf.id] = kf

@@ -82,16 +82,21 @@ def _pair_loss(z_a, z_b, p_a, p_b, ratio: float):
     return torch.where(label != 0, ranked, equal).mean()
 
 
+def _masked_mean_var(x: torch.Tensor, ok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-row (B×1) mean and variance of B×N values over the pixels where ok."""
+    m = ok.to(x.dtype)
+    n = m.sum(1, keepdim=True).clamp(min=1)
+    mu = (x * m).sum(1, keepdim=True) / n
+    return mu, ((x - mu) ** 2 * m).sum(1, keepdim=True) / n
+
+
 def _standardised(z: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
     """Log-depth per image to zero mean and unit spread over valid pixels. The pair loss
     keeps falling as ranked pairs move apart, so on raw log-depth it pays to exaggerate
     contrasts (measured: the ground at the near bound and the facades at the far bound
     scored better than the true depth); standardised, a map cannot gain by stretching."""
-    m = ok.to(z.dtype)
-    n = m.sum(1, keepdim=True).clamp(min=1)
-    mu = (z * m).sum(1, keepdim=True) / n
-    sd = (((z - mu) ** 2 * m).sum(1, keepdim=True) / n).sqrt()
-    return (z - mu) / (sd + 1e-6)
+    mu, var = _masked_mean_var(z, ok)
+    return (z - mu) / (var.sqrt() + 1e-6)
 
 
 def scale_invariant_log_loss(depth: torch.Tensor, pseudo_depth: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -99,11 +104,8 @@ def scale_invariant_log_loss(depth: torch.Tensor, pseudo_depth: torch.Tensor, va
     of log(depth) - log(pseudo). Beyond SC-Depth V3: ranking and normals alone let the
     facades drift to the far bound here (docs/RESULTS.md)."""
     b = depth.shape[0]
-    m = valid.reshape(b, -1).to(depth.dtype)
     r = (torch.log(depth.clamp(min=1e-3)) - torch.log(pseudo_depth.clamp(min=1e-3))).reshape(b, -1)
-    n = m.sum(1).clamp(min=1)
-    mu = (r * m).sum(1) / n
-    return ((((r - mu[:, None]) ** 2) * m).sum(1) / n).mean()
+    return _masked_mean_var(r, valid.reshape(b, -1))[1].mean()
 
 
 def ranking_loss(depth: torch.Tensor, pseudo_depth: torch.Tensor, valid: torch.Tensor, pairs: int = 3000,

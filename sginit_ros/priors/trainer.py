@@ -147,18 +147,15 @@ def weights_checksum(model: nn.Module) -> float:
 def _initial_checkpoint(cfg: TrainConfig) -> tuple[PriorsCheckpoint, int, int, dict | None]:
     meta = PriorsMeta(height=cfg.size[0], width=cfg.size[1], min_depth=cfg.min_depth, max_depth=cfg.max_depth,
                       translation_scale=cfg.translation_scale)
-    if cfg.resume:
-        ckpt = load_checkpoint(cfg.resume)
+    if cfg.resume or cfg.init_from:
+        path = cfg.resume or cfg.init_from
+        ckpt = load_checkpoint(path)
         if (ckpt.meta.height, ckpt.meta.width) != tuple(cfg.size):
-            raise PriorsError(f"{cfg.resume} was trained at {ckpt.meta.height}x{ckpt.meta.width}, "
+            raise PriorsError(f"{path} was trained at {ckpt.meta.height}x{ckpt.meta.width}, "
                               f"not {cfg.size[0]}x{cfg.size[1]}; pass --size to match")
-        return ckpt, ckpt.meta.epoch, ckpt.meta.step, ckpt.optimizer
-    if cfg.init_from:
-        ckpt = load_checkpoint(cfg.init_from)
-        if (ckpt.meta.height, ckpt.meta.width) != tuple(cfg.size):
-            raise PriorsError(f"{cfg.init_from} works at {ckpt.meta.height}x{ckpt.meta.width}, "
-                              f"not {cfg.size[0]}x{cfg.size[1]}")
-        ckpt.meta.source = f"fine-tuned from {cfg.init_from}"
+        if cfg.resume:
+            return ckpt, ckpt.meta.epoch, ckpt.meta.step, ckpt.optimizer
+        ckpt.meta.source = f"fine-tuned from {path}"  # init_from: new schedule, fresh optimizer
         return ckpt, 0, 0, None
     ckpt = new_checkpoint(meta)
     if cfg.imagenet:

@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from sginit_ros.data.ros_types import depth_from_inv_depth
+
 POSITION_VAR = 1e-2
 ROTATION_VAR = 1e-3
 UNCERTAIN_VAR = 1e3
@@ -43,14 +45,6 @@ def twist_between(T_prev: np.ndarray, T_curr: np.ndarray, dt: float) -> tuple[np
 def pose_covariance(status: str) -> list[float]:
     pos, rot = (POSITION_VAR, ROTATION_VAR) if status == "tracking" else (UNCERTAIN_VAR, UNCERTAIN_VAR)
     return np.diag([pos] * 3 + [rot] * 3).ravel().tolist()
-
-
-def depth_from_inv_depth(inv: np.ndarray) -> np.ndarray:
-    """float32 depth with NaN where the inverse depth is unusable (REP 118)."""
-    inv = np.asarray(inv, dtype=np.float32)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        depth = np.where(np.isfinite(inv) & (inv > 1e-6), 1.0 / inv, np.nan)
-    return depth.astype(np.float32)
 
 
 def stamp_msg(ns: int):
