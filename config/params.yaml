@@ -31,6 +31,7 @@ vo_node:
       init_iterations: 8     # update rounds of the warm-up
       update_iterations: 2   # update rounds per new keyframe
       ba_iterations: 2       # Gauss-Newton iterations per round
+      huber_px: 0.5          # Huber threshold of the BA flow residuals (BA-grid px; 0 = least squares)
       flow_preset: medium    # DIS preset of the update operator
       motion_filter_preset: ultrafast
       fb_sigma: 0.5          # forward-backward consistency scale (px)
@@ -39,6 +40,7 @@ vo_node:
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
+      two_view_rotation: true  # with a PoseNet pose: its rotation from the essential matrix instead
       depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (sginit modes; 0 = off)
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only

@@ -52,6 +52,8 @@ class FrontendConfig:
     init_iterations: int = 8  # update-operator rounds of the warm-up
     update_iterations: int = 2  # update-operator rounds per new keyframe (each re-runs DIS from the estimate)
     ba_iterations: int = 2  # Gauss-Newton iterations per round
+    huber_px: float = 0.5  # Huber threshold of the BA's flow residuals (BA-grid px; 0 = least squares): DIS
+    # confidence misses consistent-but-wrong matches (least squares: fast seed 1 ATE† 5.5% -> 2.7%, kitti_seq_a 0.14 -> 0.07 m)
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
     motion_filter_preset: str = "ultrafast"
     fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels
@@ -60,6 +62,8 @@ class FrontendConfig:
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
+    two_view_rotation: bool = True  # with a PoseNet pose: take its rotation from the essential matrix instead
+    # (PoseNet's rotation is not learned on a CPU budget; see docs/RESULTS.md)
     depth_prior_weight: float = 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's
     # (sginit modes; 0 = off). It also ties the map's scale to the priors' scale.
 

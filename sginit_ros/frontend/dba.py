@@ -30,6 +30,7 @@ class BAParams:
     ep: float = 0.1  # absolute damping of the pose system
     depth_damping: float = 1e-3  # keeps unobserved depths where they are
     prior_weight: float = 0.0  # alpha of the inverse-depth prior residual
+    huber_px: float = 0.0  # > 0: Huber loss on each pixel's residual (BA-grid px), else least squares
     motion_only: bool = False
 
 
@@ -43,10 +44,22 @@ class BAReport:
     notes: list[str] = field(default_factory=list)
 
 
-def _cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha) -> float:
+def robust_factor(r: torch.Tensor, huber_px: float) -> torch.Tensor | None:
+    """(..., 1) Huber weight of each pixel's 2-vector residual (IRLS), or None for least squares:
+    the confidence of flow targets misses consistent-but-wrong matches at large motion."""
+    if huber_px <= 0:
+        return None
+    norm = torch.linalg.norm(r, dim=-1, keepdim=True)
+    return torch.where(norm > huber_px, huber_px / norm.clamp(min=1e-12), torch.ones_like(norm))
+
+
+def _cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha, huber_px=0.0) -> float:
     proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid)
     w = weights * proj.valid[..., None]
     r = targets - proj.coords
+    f = robust_factor(r, huber_px)
+    if f is not None:  # Huber: rho(x) = 2k|x| - k^2 past k, i.e. x^2 (2f - f^2) with f = k/|x|
+        w = w * (2 * f - f * f)
     cost = (w * r * r).sum()
     if prior is not None and alpha > 0:
         ok = torch.isfinite(prior) & (prior > 0)
@@ -83,7 +96,8 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
     free = (~fixed).nonzero().flatten()
     var[free] = torch.arange(len(free))
     M = len(free)
-    report = BAReport(cost_before=_cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha),
+    report = BAReport(cost_before=_cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha,
+                                             params.huber_px),
                       cost_after=float("nan"), iterations=0)
     if not torch.isfinite(torch.tensor(report.cost_before)):
         report.skipped = True
@@ -107,7 +121,8 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
             if M:
                 new_poses[free] = se3_exp(scale * dxi.reshape(M, 6)) @ poses[free]
             new_disps = (disps + scale * dd.reshape(N, h, w)).clamp(MIN_DISP, MAX_DISP) if dd is not None else disps
-            new_cost = _cost(new_poses, new_disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha)
+            new_cost = _cost(new_poses, new_disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha,
+                             params.huber_px)
             if new_cost == new_cost and new_cost <= cost:
                 break
         report.iterations += 1
@@ -130,6 +145,9 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     W = (weights * proj.valid[..., None]).reshape(E, n, 2)
     r = (targets - proj.coords).reshape(E, n, 2)
     r = torch.where(W > 0, r, torch.zeros_like(r))
+    f = robust_factor(r, params.huber_px)
+    if f is not None:
+        W = W * f
     Jj = proj.J_j.reshape(E, n, 2, 6)
     Jd = proj.J_d.reshape(E, n, 2)
 

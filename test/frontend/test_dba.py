@@ -64,3 +64,24 @@ def test_never_returns_nan_on_degenerate_input():
     assert not report.skipped and report.cost_after < 1e-12  # the other edges still count, at the optimum
     Gz, dz, rep = dense_ba(G, disp, K, ii, jj, targets, torch.zeros_like(weights), torch.zeros(5, dtype=torch.bool))
     assert torch.isfinite(Gz).all() and torch.isfinite(dz).all()
+
+
+def test_huber_loss_resists_confident_outliers_that_least_squares_follows():
+    K, G, disp, ii, jj, targets, weights = _scene()
+    g = torch.Generator().manual_seed(1)
+    # 10% of the targets are confident but wrong by 3-8 BA px (DIS at large motion)
+    bad = torch.rand(targets.shape[:-1], generator=g) < 0.1
+    shift = (3 + 5 * torch.rand(targets.shape, generator=g, dtype=D)) * torch.sign(torch.randn(targets.shape, generator=g, dtype=D))
+    corrupted = torch.where(bad[..., None], targets + shift, targets)
+    fixed = torch.tensor([True, True, False, False, False])
+    G0 = G.clone()
+    G0[2:] = se3_exp(torch.randn(3, 6, dtype=D, generator=g) * 0.01) @ G[2:]
+
+    def pose_error(huber):
+        Gr, dr = G0, disp.clone()
+        for _ in range(10):
+            Gr, dr, _ = dense_ba(Gr, dr, K, ii, jj, corrupted, weights, fixed, BAParams(iterations=2, huber_px=huber))
+        return float(se3_log(Gr @ se3_inv(G)).abs().max())
+
+    least_squares, huber = pose_error(0.0), pose_error(0.5)
+    assert huber < 0.25 * least_squares, (least_squares, huber)
