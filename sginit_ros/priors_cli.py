@@ -34,16 +34,26 @@ def _add_train(sub, size_type):
                    help="what the pseudo-depth files hold (auto: disparity for `sginit zero-shot-sim` folders, else depth)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--resume", default=None, help="checkpoint or .resume.pt to continue from")
+    p.add_argument("--init-from", default=None,
+                   help="start from this checkpoint's weights with a new schedule and optimizer (fine-tuning)")
+    p.add_argument("--freeze-depth", action="store_true",
+                   help="train the PoseNet only, against the (trained) DepthNet of --init-from")
+    p.add_argument("--new-pose", action="store_true", help="with --init-from: start the PoseNet from fresh weights")
     p.add_argument("--imagenet", default=None, help="torchvision resnet18 state-dict file to start the encoders from")
     p.add_argument("--min-depth", type=float, default=0.1)
     p.add_argument("--max-depth", type=float, default=100.0)
     p.add_argument("--smoothness", type=float, default=1e-4)
     p.add_argument("--translation-scale", type=float, default=1.0,
                    help="PoseNet translation output gain (Monodepth2's 0.01 needs a far longer schedule)")
+    p.add_argument("--rotation-scale", type=float, default=0.01, help="PoseNet rotation output gain")
     p.add_argument("--normal-weight", type=float, default=0.1, help="zero-shot normal loss weight")
     p.add_argument("--rank-weight", type=float, default=0.1, help="zero-shot ranking loss weight")
     p.add_argument("--si-weight", type=float, default=0.0,
                    help="zero-shot scale-invariant log loss weight (beyond SC-Depth V3; 0 = off)")
+    p.add_argument("--rotation-weight", type=float, default=0.0,
+                   help="PoseNet rotation loss against the two-view (essential-matrix) rotation of DIS flow between "
+                        "the training frames: label-free, and what teaches PoseNet to turn on a short schedule "
+                        "(0 = off)")
     p.add_argument("--no-jitter", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--half", action="store_true", help="store the final weights in fp16 (half the size)")
@@ -55,6 +65,8 @@ def _add_train(sub, size_type):
 def _cmd_train(args) -> int:
     from sginit_ros.priors.trainer import TrainConfig, train
 
+    if (args.freeze_depth or args.new_pose) and not args.init_from:
+        raise DataError("--freeze-depth and --new-pose need --init-from CHECKPOINT (the DepthNet to keep)")
     if args.size[0] % 32 or args.size[1] % 32:
         raise DataError(f"--size {args.size[0]}x{args.size[1]}: both sides must be multiples of 32")
     zero_shot = [] if args.zero_shot == ["none"] else args.zero_shot
@@ -63,8 +75,10 @@ def _cmd_train(args) -> int:
                       zero_shot_kind=args.zero_shot_kind,
                       device=args.device, resume=args.resume, imagenet=args.imagenet, min_depth=args.min_depth,
                       max_depth=args.max_depth, smoothness=args.smoothness, jitter=not args.no_jitter,
-                      translation_scale=args.translation_scale, normal_weight=args.normal_weight,
-                      rank_weight=args.rank_weight, si_weight=args.si_weight,
+                      translation_scale=args.translation_scale, rotation_scale=args.rotation_scale,
+                      init_from=args.init_from, freeze_depth=args.freeze_depth, new_pose=args.new_pose,
+                      normal_weight=args.normal_weight,
+                      rank_weight=args.rank_weight, si_weight=args.si_weight, rotation_weight=args.rotation_weight,
                       seed=args.seed, half=args.half, threads=args.threads, force=args.force)
     summary = train(cfg, log=lambda m: print(m, file=sys.stderr))
     if int(os.environ.get("RANK", 0)) == 0:
@@ -73,9 +87,12 @@ def _cmd_train(args) -> int:
 
 
 def _add_eval_depth(sub):
-    p = sub.add_parser("eval-depth", help="depth metrics of a priors checkpoint against ground-truth depth",
+    p = sub.add_parser("eval-depth", help="depth (and pose) metrics of a priors checkpoint against ground truth",
                        description="Print JSON: abs_rel, sq_rel, rmse, delta1 (median scaling per image, 80 m cap) "
-                                   "over frames with ground-truth depth (sginit synth folders, RGB-D folders).",
+                                   "over frames with ground-truth depth (sginit synth folders, RGB-D folders); "
+                                   "where the input has ground-truth poses too, 'pose': PoseNet's median "
+                                   "frame-to-frame rotation error, translation direction error and translation "
+                                   "scale, and 'pose_over_depth_scale' (1 = the two priors share one scale).",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--priors", required=True)
     p.add_argument("--input", required=True, nargs="+", help="folders with ground-truth depth")
@@ -88,11 +105,17 @@ def _cmd_eval_depth(args) -> int:
     from sginit_ros.pipeline import open_source
     from sginit_ros.priors.api import Priors
     from sginit_ros.priors.depth_eval import evaluate_depth
+    from sginit_ros.priors.pose_eval import evaluate_pose
 
     priors = Priors.from_file(args.priors, args.device)
     results = {}
     for path in args.input:
-        results[path] = evaluate_depth(priors, open_source(Path(path)), stride=max(1, args.stride))
+        source = open_source(Path(path))
+        results[path] = evaluate_depth(priors, source, stride=max(1, args.stride))
+        if getattr(source, "gt_poses", None) is not None:
+            pose = evaluate_pose(priors, source, stride=max(1, args.stride))
+            results[path]["pose"] = pose
+            results[path]["pose_over_depth_scale"] = pose["median_scale"] / results[path]["median_scale"]
     if len(results) > 1:
         keys = ("abs_rel", "sq_rel", "rmse", "delta1")
         n = sum(r["frames"] for r in results.values())

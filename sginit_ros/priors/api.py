@@ -48,7 +48,9 @@ class Priors:
     def size(self) -> tuple[int, int]:
         return self.meta.height, self.meta.width
 
-    def _prepare(self, images) -> torch.Tensor:
+    def prepare(self, images) -> torch.Tensor:
+        """The networks' input (B×3×h×w at the checkpoint's size): pass it back in to
+        reuse one frame's resizing across calls."""
         x = images_to_tensor(images).to(self.device, torch.float32)
         if x.ndim != 4 or x.shape[1] != 3:
             raise ValueError(f"images must be B×3×H×W, got {tuple(x.shape)}")
@@ -61,7 +63,7 @@ class Priors:
         """B×1×H×W inverse depth (at the input size unless `size` is given), prior's scale."""
         x_in = images_to_tensor(images)
         out_size = tuple(size) if size else tuple(x_in.shape[-2:])
-        sig = self.depth_net(self._prepare(x_in))[0]
+        sig = self.depth_net(self.prepare(x_in))[0]
         inv = sigmoid_to_inv_depth(sig, self.meta.min_depth, self.meta.max_depth)
         if tuple(inv.shape[-2:]) != out_size:
             # resampling depth (not inverse depth) keeps far structure from being smeared
@@ -71,7 +73,7 @@ class Priors:
     @torch.inference_mode()
     def relative_pose(self, img_a, img_b) -> torch.Tensor:
         """B×4×4 T_a_b: the pose of frame b in frame a's camera coordinates."""
-        T_b_a = self.pose_net(self._prepare(img_a), self._prepare(img_b))
+        T_b_a = self.pose_net(self.prepare(img_a), self.prepare(img_b))
         return torch.linalg.inv(T_b_a.double())
 
     def chain(self, images) -> np.ndarray:

@@ -34,6 +34,7 @@ class PriorsMeta:
     upsample: str = "nearest"
     pose_format: str = "axisangle_translation"
     translation_scale: float = 0.01  # PoseNet's translation output scale (0.01 = released networks)
+    rotation_scale: float = 0.01  # and its rotation output scale
     mean: float = 0.45
     std: float = 0.225
     source: str = "sginit train"
@@ -110,7 +111,7 @@ class PriorsCheckpoint:
 
 
 def new_checkpoint(meta: PriorsMeta) -> PriorsCheckpoint:
-    return PriorsCheckpoint(DepthNet(meta.upsample), PoseNet(meta.pose_format, meta.translation_scale), meta)
+    return PriorsCheckpoint(DepthNet(meta.upsample), PoseNet(meta.pose_format, meta.translation_scale, meta.rotation_scale), meta)
 
 
 def load_checkpoint(path: str | Path) -> PriorsCheckpoint:

@@ -34,11 +34,14 @@ class Sequence:
     K: np.ndarray  # 3×3 at the training size
     pseudo: np.ndarray | None  # N×H×W float32 depth-like, 0 = invalid
     name: str
+    rotations: np.ndarray | None = None  # (N-1)×3 two-view rotation vectors of T_{t+1,t} (epipolar.py)
+    rotations_valid: np.ndarray | None = None  # (N-1,) bool
 
 
 def load_sequence(spec, size: tuple[int, int], zero_shot: str | None = None, zero_shot_kind: str = "auto",
-                  progress=None) -> Sequence:
-    """spec: an input string (see open_training_source) or an opened frame source."""
+                  progress=None, rotations: bool = False) -> Sequence:
+    """spec: an input string (see open_training_source) or an opened frame source.
+    rotations: also compute the two-view rotation targets of consecutive frames."""
     source = open_training_source(spec) if isinstance(spec, str) else spec
     spec = spec if isinstance(spec, str) else getattr(spec, "name", type(spec).__name__)
     images, K = [], None
@@ -58,7 +61,12 @@ def load_sequence(spec, size: tuple[int, int], zero_shot: str | None = None, zer
         folder = PseudoDepthFolder(zero_shot, len(images), zero_shot_kind)
         pseudo = np.stack([cv2.resize(folder[i], (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
                            for i in range(len(folder))])
-    return Sequence(np.stack(images), K.astype(np.float32), pseudo, spec)
+    seq = Sequence(np.stack(images), K.astype(np.float32), pseudo, spec)
+    if rotations:
+        from sginit_ros.priors.epipolar import consecutive_rotations
+
+        seq.rotations, seq.rotations_valid = consecutive_rotations(seq.images, seq.K)
+    return seq
 
 
 class TripletDataset(torch.utils.data.Dataset):
@@ -68,6 +76,7 @@ class TripletDataset(torch.utils.data.Dataset):
         self.sequences = sequences
         self.index = [(s, t) for s, seq in enumerate(sequences) for t in range(1, len(seq.images) - 1)]
         self.has_pseudo = all(seq.pseudo is not None for seq in sequences)
+        self.has_rotations = all(seq.rotations is not None for seq in sequences)
 
     def __len__(self) -> int:
         return len(self.index)
@@ -79,4 +88,7 @@ class TripletDataset(torch.utils.data.Dataset):
         item = {"images": imgs, "K": torch.from_numpy(seq.K)}
         if self.has_pseudo:
             item["pseudo"] = torch.from_numpy(seq.pseudo[t])[None]
+        if self.has_rotations:  # pairs (t-1, t) and (t, t+1)
+            item["rotations"] = torch.from_numpy(seq.rotations[t - 1:t + 1])
+            item["rotations_valid"] = torch.from_numpy(seq.rotations_valid[t - 1:t + 1])
         return item

@@ -143,3 +143,17 @@ def ranking_loss(depth: torch.Tensor, pseudo_depth: torch.Tensor, valid: torch.T
             if both.any():
                 losses.append(_pair_loss(z[k, ia[both]], z[k, ib[both]], p[k, ia[both]], p[k, ib[both]], ratio))
     return torch.stack(losses).mean() if losses else depth.sum() * 0
+
+
+def rotation_loss(R_pred: torch.Tensor, rotvec_ref: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Mean angle (rad) between predicted rotations (..., 3, 3) and reference rotation
+    vectors (..., 3) where valid; 0 when none is."""
+    from sginit_ros.geometry.lie import so3_exp
+
+    R_ref = so3_exp(rotvec_ref.to(R_pred.dtype))
+    M = R_pred @ R_ref.transpose(-1, -2)
+    # the angle from the trace, kept away from arccos' infinite slope at 0 and pi
+    cos = ((M.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1 + 1e-6, 1 - 1e-6)
+    angle = torch.arccos(cos)
+    w = valid.to(angle.dtype)
+    return (angle * w).sum() / w.sum().clamp(min=1)

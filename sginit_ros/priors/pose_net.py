@@ -70,21 +70,23 @@ class PoseNet(nn.Module):
     compensate. `sginit train` therefore uses 1.0 (see TrainConfig)."""
 
     def __init__(self, pose_format: str = "axisangle_translation",
-                 translation_scale: float = RELEASED_TRANSLATION_SCALE):
+                 translation_scale: float = RELEASED_TRANSLATION_SCALE,
+                 rotation_scale: float = RELEASED_TRANSLATION_SCALE):
         super().__init__()
         if pose_format not in POSE_FORMATS:
             raise ValueError(f"unknown pose format {pose_format!r}")
         self.pose_format = pose_format
         self.translation_gain = translation_scale / RELEASED_TRANSLATION_SCALE
+        self.rotation_gain = rotation_scale / RELEASED_TRANSLATION_SCALE
         self.encoder = ResnetEncoder(2)
         self.decoder = PoseDecoder()
 
     def forward(self, img_a: torch.Tensor, img_b: torch.Tensor) -> torch.Tensor:
         """B×4×4 T_b_a from two B×3×H×W images in [0, 1]."""
         vec = self.decoder(self.encoder(torch.cat([img_a, img_b], 1))[-1])
-        if self.translation_gain != 1.0:
-            t = slice(3, 6) if self.pose_format == "axisangle_translation" else slice(0, 3)
+        if self.translation_gain != 1.0 or self.rotation_gain != 1.0:
+            t, r = (slice(3, 6), slice(0, 3)) if self.pose_format == "axisangle_translation" else (slice(0, 3), slice(3, 6))
             gain = torch.ones(6, dtype=vec.dtype, device=vec.device)
-            gain[t] = self.translation_gain
+            gain[t], gain[r] = self.translation_gain, self.rotation_gain
             vec = vec * gain
         return vector_to_transform(vec, self.pose_format)

@@ -19,9 +19,10 @@ from sginit_ros.data.frame import DataError
 from sginit_ros.priors.api import resolve_device
 from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsMeta, PriorsError, load_checkpoint, new_checkpoint
 from sginit_ros.priors.dataset import TripletDataset, load_sequence
+from sginit_ros.priors.epipolar import mirror_rotations
 from sginit_ros.priors.depth_net import SCALES, sigmoid_to_inv_depth
 from sginit_ros.priors.losses import (edge_aware_smoothness, min_reprojection_loss, normal_loss, ranking_loss,
-                                     scale_invariant_log_loss)
+                                     rotation_loss, scale_invariant_log_loss)
 from sginit_ros.priors.reprojection import warp_source
 
 
@@ -40,15 +41,19 @@ class TrainConfig:
     device: str = "cpu"
     resume: str | None = None
     init_from: str | None = None  # start from these weights with a fresh optimizer (fine-tuning)
+    freeze_depth: bool = False  # train the PoseNet only, against a fixed (trained) DepthNet
+    new_pose: bool = False  # with init_from: start the PoseNet from fresh weights
     checkpoint_every_epoch: bool = True  # False: only the final weights, no .resume.pt (short fine-tuning)
     imagenet: str | None = None
     min_depth: float = 0.1
     max_depth: float = 100.0
     translation_scale: float = 1.0  # PoseNet translation gain; 0.01 (Monodepth2's) learns far too slowly here
+    rotation_scale: float = 0.01  # PoseNet rotation gain (Monodepth2's 0.01)
     smoothness: float = 1e-4  # paper IV-C
     normal_weight: float = 0.1
     rank_weight: float = 0.1
     si_weight: float = 0.0  # scale-invariant log loss against the pseudo-depth (beyond SC-Depth V3)
+    rotation_weight: float = 0.0  # PoseNet rotation vs two-view (essential-matrix) rotation of the frames
     jitter: bool = True
     flip: bool = True
     seed: int = 0
@@ -71,13 +76,19 @@ class PriorsModel(nn.Module):
         self.cfg = cfg
 
     def forward(self, images: torch.Tensor, K: torch.Tensor, net_images: torch.Tensor,
-                pseudo: torch.Tensor | None = None) -> dict:
+                pseudo: torch.Tensor | None = None, rotations: tuple | None = None) -> dict:
+        """rotations: (B×2×3 two-view rotation vectors of pairs (t-1, t), (t, t+1), B×2 valid)."""
         cfg = self.cfg
         prev, tgt, nxt = images[:, 0], images[:, 1], images[:, 2]
         n_prev, n_tgt, n_nxt = net_images[:, 0], net_images[:, 1], net_images[:, 2]
-        sigmoids = self.depth_net(n_tgt)
+        if cfg.freeze_depth:
+            with torch.no_grad():
+                sigmoids = self.depth_net.eval()(n_tgt)
+        else:
+            sigmoids = self.depth_net(n_tgt)
         T_nxt_tgt = self.pose_net(n_tgt, n_nxt)  # net(a, b) = T_b_a
-        T_prev_tgt = torch.linalg.inv(self.pose_net(n_prev, n_tgt))
+        T_tgt_prev = self.pose_net(n_prev, n_tgt)
+        T_prev_tgt = torch.linalg.inv(T_tgt_prev)
         h, w = tgt.shape[-2:]
         photo = smooth = masked = 0.0
         depth0 = None
@@ -95,7 +106,7 @@ class PriorsModel(nn.Module):
             smooth = smooth + cfg.smoothness / (2 ** s) * edge_aware_smoothness(sig, small) / len(SCALES)
         out = {"photo": photo, "smooth": smooth, "automasked": masked}
         total = photo + smooth
-        if pseudo is not None:
+        if pseudo is not None and not cfg.freeze_depth:  # the guidance only shapes the depth
             valid = pseudo > 0
             out["normal"] = normal_loss(depth0, pseudo.clamp(min=1e-3), valid, K)
             out["rank"] = ranking_loss(depth0, pseudo, valid)
@@ -103,12 +114,16 @@ class PriorsModel(nn.Module):
             if cfg.si_weight > 0:
                 out["si_log"] = scale_invariant_log_loss(depth0, pseudo, valid)
                 total = total + cfg.si_weight * out["si_log"]
+        if rotations is not None and cfg.rotation_weight > 0:
+            out["rotation"] = rotation_loss(torch.stack([T_tgt_prev[:, :3, :3], T_nxt_tgt[:, :3, :3]], 1),
+                                            *rotations)
+            total = total + cfg.rotation_weight * out["rotation"]
         out["loss"] = total
         return out
 
 
 def augment(images: torch.Tensor, K: torch.Tensor, cfg: TrainConfig, gen: torch.Generator,
-            pseudo: torch.Tensor | None = None):
+            pseudo: torch.Tensor | None = None, rotations: torch.Tensor | None = None):
     """Flip (images, principal point and pseudo-depth alike) for the loss and the
     networks; colour jitter and occasional grey only for what the networks see."""
     b = images.shape[0]
@@ -122,6 +137,9 @@ def augment(images: torch.Tensor, K: torch.Tensor, cfg: TrainConfig, gen: torch.
             if pseudo is not None:  # guidance must be mirrored with its image
                 pseudo = pseudo.clone()
                 pseudo[flip] = pseudo[flip].flip(-1)
+            if rotations is not None:  # and a mirrored pair turns the other way
+                rotations = rotations.clone()
+                rotations[flip] = mirror_rotations(rotations[flip])
     net = images
     if cfg.jitter:
         r = lambda lo, hi: lo + (hi - lo) * torch.rand(b, 1, 1, 1, 1, generator=gen)  # noqa: E731
@@ -132,7 +150,7 @@ def augment(images: torch.Tensor, K: torch.Tensor, cfg: TrainConfig, gen: torch.
         net = (net - grey) * r(0.8, 1.2) + grey  # saturation
         make_grey = (torch.rand(b, generator=gen) < 0.2).view(b, 1, 1, 1, 1)
         net = torch.where(make_grey, net.mean(2, keepdim=True).expand_as(net), net).clamp(0, 1)
-    return images, K, net, pseudo
+    return images, K, net, pseudo, rotations
 
 
 def _distributed() -> tuple[int, int, int]:
@@ -146,7 +164,7 @@ def weights_checksum(model: nn.Module) -> float:
 
 def _initial_checkpoint(cfg: TrainConfig) -> tuple[PriorsCheckpoint, int, int, dict | None]:
     meta = PriorsMeta(height=cfg.size[0], width=cfg.size[1], min_depth=cfg.min_depth, max_depth=cfg.max_depth,
-                      translation_scale=cfg.translation_scale)
+                      translation_scale=cfg.translation_scale, rotation_scale=cfg.rotation_scale)
     if cfg.resume or cfg.init_from:
         path = cfg.resume or cfg.init_from
         ckpt = load_checkpoint(path)
@@ -156,6 +174,9 @@ def _initial_checkpoint(cfg: TrainConfig) -> tuple[PriorsCheckpoint, int, int, d
         if cfg.resume:
             return ckpt, ckpt.meta.epoch, ckpt.meta.step, ckpt.optimizer
         ckpt.meta.source = f"fine-tuned from {path}"  # init_from: new schedule, fresh optimizer
+        if cfg.new_pose:
+            ckpt.pose_net = new_checkpoint(meta).pose_net
+            ckpt.meta.translation_scale, ckpt.meta.rotation_scale = cfg.translation_scale, cfg.rotation_scale
         return ckpt, 0, 0, None
     ckpt = new_checkpoint(meta)
     if cfg.imagenet:
@@ -189,16 +210,20 @@ def train(cfg: TrainConfig, log=print, sources: list | None = None) -> dict:
     if world > 1:
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     torch.manual_seed(cfg.seed)
-    sequences = [load_sequence(spec, cfg.size, cfg.zero_shot[i] if cfg.zero_shot else None, cfg.zero_shot_kind)
+    sequences = [load_sequence(spec, cfg.size, cfg.zero_shot[i] if cfg.zero_shot else None, cfg.zero_shot_kind,
+                               rotations=cfg.rotation_weight > 0)
                  for i, spec in enumerate(sources if sources is not None else cfg.inputs)]
     dataset = TripletDataset(sequences)
     ckpt, epoch0, step, opt_state = _initial_checkpoint(cfg)
     ckpt.meta.train_config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     model = PriorsModel(ckpt, cfg).to(device)
+    if cfg.freeze_depth:
+        model.depth_net.requires_grad_(False)  # (DDP then leaves it out of the gradient sync)
     ddp_model = model
     if world > 1:
         ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
-    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    trained = model.pose_net if cfg.freeze_depth else model
+    optim = torch.optim.Adam(trained.parameters(), lr=cfg.lr)
     if opt_state:
         optim.load_state_dict(opt_state)
     sampler = torch.utils.data.DistributedSampler(dataset, world, rank, shuffle=True, seed=cfg.seed) if world > 1 else None
@@ -233,9 +258,11 @@ def train(cfg: TrainConfig, log=print, sources: list | None = None) -> dict:
             for batch in loader:
                 if step >= total_steps:
                     break
-                images, K, net, pseudo = augment(batch["images"], batch["K"], cfg, gen, batch.get("pseudo"))
+                images, K, net, pseudo, rot = augment(batch["images"], batch["K"], cfg, gen, batch.get("pseudo"),
+                                                      batch.get("rotations"))
+                rotations = None if rot is None else (rot.to(device), batch["rotations_valid"].to(device))
                 losses = ddp_model(images.to(device), K.to(device), net.to(device),
-                                   None if pseudo is None else pseudo.to(device))
+                                   None if pseudo is None else pseudo.to(device), rotations)
                 if not torch.isfinite(losses["loss"]):
                     raise PriorsError(f"loss became {float(losses['loss'])} at step {step}; lower --lr")
                 optim.zero_grad(set_to_none=True)

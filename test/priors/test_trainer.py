@@ -107,8 +107,32 @@ def test_flip_mirrors_images_intrinsics_and_pseudo_depth_together():
     pseudo = images[:, 1, :1].clone()  # pseudo-depth laid out like the target image
     K = torch.tensor([[5.0, 0, 2.0], [0, 5.0, 1.5], [0, 0, 1]]).expand(8, 3, 3).clone()
     cfg = TrainConfig(jitter=False, flip=True)
-    out, K2, _, p2 = augment(images, K, cfg, torch.Generator().manual_seed(1), pseudo)
+    out, K2, _, p2, _ = augment(images, K, cfg, torch.Generator().manual_seed(1), pseudo)
     flipped = K2[:, 0, 2] != K[:, 0, 2]
     assert flipped.any() and (~flipped).any()
     assert torch.equal(p2, out[:, 1, :1])  # still aligned with its image
     assert torch.allclose(K2[flipped, 0, 2], 6 - 1 - K[flipped, 0, 2])
+
+
+def test_pose_only_training_keeps_the_depthnet_and_can_start_a_fresh_posenet(tiny_synth, tmp_path):
+    import torch
+
+    from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
+
+    start = tmp_path / "start.pt"
+    torch.manual_seed(11)
+    new_checkpoint(PriorsMeta(height=64, width=192)).save(start)
+    cfg = TrainConfig(inputs=[str(tiny_synth)], out=str(tmp_path / "pose.pt"), size=(64, 192), max_steps=2, batch=2,
+                      init_from=str(start), freeze_depth=True, new_pose=True, checkpoint_every_epoch=False,
+                      rotation_weight=1.0)
+    train(cfg, log=lambda m: None)
+    row = list(csv.DictReader(open(tmp_path / "pose.csv")))[-1]
+    assert float(row["rotation"]) > 0  # the two-view rotation loss took part
+    before, after = load_checkpoint(start), load_checkpoint(cfg.out)
+    kept = after.depth_net.state_dict()
+    for name, a in before.depth_net.state_dict().items():
+        if ".fc." not in name:  # (the classifier head is never used nor stored)
+            assert torch.equal(a, kept[name]), name  # weights and batch-norm statistics alike
+    moved = [not torch.equal(a, b) for a, b in zip(before.pose_net.parameters(), after.pose_net.parameters())]
+    assert all(moved)  # fresh weights (new_pose), then trained
+    assert after.meta.translation_scale == cfg.translation_scale
