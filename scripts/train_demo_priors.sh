@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
-# Trains the demo priors checkpoint shipped in sginit_ros/models/ from scratch
-# on this CPU (4 epochs, 1980 steps: 46 minutes measured while other work shared the CPU; 1.04 s/step idle).
-# Training seeds 100 and 101 of every
-# preset; benchmarks use seeds 1-3 and the demo seed 9001, never these.
+# Trains the demo priors checkpoint shipped in sginit_ros/models/ on this CPU, in two stages.
+# Stage 1 (DepthNet + PoseNet, guided): 4 epochs, 1980 steps, 46 minutes measured while other
+#   work shared the CPU (1.04 s/step idle). Its DepthNet is the shipped one; its PoseNet had
+#   collapsed to a constant output (docs/RESULTS.md) and is replaced in stage 2.
+# Stage 2 (PoseNet only, fresh weights, against stage 1's fixed DepthNet, so that its translation
+#   takes the DepthNet's scale): 200 steps, then one more epoch (495 steps) from there; about
+#   1.2 s/step idle. The shipped file is the output of stage 2b.
+# Training seeds 100 and 101 of every preset; benchmarks use seeds 1-3 and the demo seed 9001, never these.
 # Usage: scripts/train_demo_priors.sh WORKDIR OUT.pt
 set -euo pipefail
 work=${1:?work folder}; out=${2:?output checkpoint}
@@ -16,5 +20,10 @@ for preset in urban turns fast dynamic lowtexture; do
     inputs+=("$d"); guides+=("$z")
   done
 done
+stage1=$work/stage1.pt; stage2a=$work/stage2a.pt
 $sginit train --input "${inputs[@]}" --zero-shot "${guides[@]}" --size 96x320 --batch 4 \
-  --epochs 4 --lr 1e-4 --si-weight 0.5 --seed 0 --half --out "$out" "${@:3}"
+  --epochs 4 --lr 1e-4 --si-weight 0.5 --seed 0 --half --out "$stage1"
+$sginit train --input "${inputs[@]}" --size 96x320 --batch 4 --lr 1e-4 --epochs 1 --max-steps 200 \
+  --init-from "$stage1" --freeze-depth --new-pose --seed 0 --out "$stage2a"
+$sginit train --input "${inputs[@]}" --size 96x320 --batch 4 --lr 1e-4 --epochs 1 \
+  --init-from "$stage2a" --freeze-depth --seed 1 --half --out "$out"

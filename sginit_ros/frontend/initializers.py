@@ -1,33 +1,50 @@
 """Initial values for new keyframes. `DefaultInit` is DROID-SLAM's default:
 constant inverse depth during warm-up (the median of recent keyframes after
 it) and the last keyframe's pose. `SGInit` takes them from the priors
-(paper III-B): DepthNet's inverse depth and PoseNet's relative pose chained
-from the previous keyframe, for the warm-up (Eq. 6, b = 0) and, unless
-warmup_only, for every later keyframe."""
+(paper III-B): DepthNet's inverse depth and PoseNet's motion since the
+previous keyframe, for the warm-up (Eq. 6, b = 0) and, unless warmup_only,
+for every later keyframe."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 import torch
+
+# How many recent keyframes tie the priors' scale to the map's.
+SCALE_WINDOW = 6
+
+
+@dataclass
+class KeyframeInit:
+    G: torch.Tensor  # world->camera 4x4 float64
+    disp: torch.Tensor  # (h, w) initial inverse depth, in the map's scale
+    prior_disp: torch.Tensor | None = None  # DepthNet's own inverse depth (priors' scale), when it gave one
+    prior_step: float | None = None  # length of PoseNet's translation from the previous keyframe (priors' scale)
 
 
 class Initializer(Protocol):
-    def keyframe(self, image, history: list, shape: tuple[int, int], initialized: bool
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(G world->camera 4x4 float64, inverse depth (h, w)) for a new keyframe.
-        history: the active keyframes, oldest first (each has .G and .disp)."""
+    def keyframe(self, image, history: list, shape: tuple[int, int], initialized: bool) -> KeyframeInit:
+        """Initial values for a new keyframe. history: the active keyframes, oldest
+        first (each has .G, .disp, .prior_disp and .prior_step)."""
 
 
 class DefaultInit:
     name = "default"
-    provides_pose = False  # the frontend may replace its pose with a two-view estimate
 
     def __init__(self, constant_velocity: bool = False):
         self.constant_velocity = constant_velocity
 
-    def keyframe(self, image, history, shape, initialized):
+    @property
+    def provides_pose(self) -> bool:
+        """Whether its pose stands (else the frontend may replace it with a two-view estimate,
+        which continues the last step just as constant velocity would)."""
+        return self.constant_velocity
+
+    def keyframe(self, image, history, shape, initialized) -> KeyframeInit:
         if not history:
-            return torch.eye(4, dtype=torch.float64), torch.ones(shape, dtype=torch.float64)
+            return KeyframeInit(torch.eye(4, dtype=torch.float64), torch.ones(shape, dtype=torch.float64))
         last = history[-1]
         G = last.G.clone()
         if self.constant_velocity and len(history) >= 2:
@@ -39,12 +56,36 @@ class DefaultInit:
             disp = torch.full(shape, float(recent.median()), dtype=torch.float64)
         else:
             disp = torch.ones(shape, dtype=torch.float64)
-        return G, disp
+        return KeyframeInit(G, disp)
+
+
+def depth_scale(history: list) -> float:
+    """Map inverse depth per unit of the priors' inverse depth, over recent keyframes
+    (1 until the BA has moved the map away from the priors)."""
+    ratios = [float(torch.median(k.disp / k.prior_disp)) for k in history[-SCALE_WINDOW:]
+              if getattr(k, "prior_disp", None) is not None]
+    return float(np.median(ratios)) if ratios else 1.0
+
+
+def translation_scale(history: list) -> float:
+    """Map translation per unit of PoseNet's translation: the refined step between
+    consecutive keyframes over the step PoseNet gave when each was added."""
+    ratios = []
+    recent = history[-SCALE_WINDOW - 1:]
+    for prev, kf in zip(recent[:-1], recent[1:]):
+        step = getattr(kf, "prior_step", None)
+        if step is not None and step > 1e-9:
+            refined = float(torch.linalg.norm((kf.G @ torch.linalg.inv(prev.G))[:3, 3]))
+            ratios.append(refined / step)
+    return float(np.median(ratios)) if ratios else 1.0
 
 
 class SGInit:
-    """Priors-based initial values. The map takes the priors' scale from the warm-up on;
-    with use_depth=False or use_pose=False one half comes from DefaultInit (the paper's
+    """Priors-based initial values. PoseNet runs on every frame (observe) and its
+    relative poses are chained since the last keyframe: it is trained on consecutive
+    frames and under-reads longer gaps. Both priors are rescaled to the map over the
+    recent keyframes, so the map keeps one scale as the BA refines it. With
+    use_depth=False or use_pose=False one half comes from DefaultInit (the paper's
     depth-only / pose-only ablations)."""
 
     def __init__(self, priors, use_depth: bool = True, use_pose: bool = True, warmup_only: bool = False):
@@ -52,40 +93,58 @@ class SGInit:
         self.use_depth, self.use_pose, self.warmup_only = use_depth, use_pose, warmup_only
         self.fallback = DefaultInit()
         self.name = "sginit"
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev = None  # the previous frame, prepared for the networks
+        self._image = None  # the newest frame (colour, working resolution)
+        self._since_kf = torch.eye(4, dtype=torch.float64)  # T_kf_cur from PoseNet, priors' scale
 
     @property
     def provides_pose(self) -> bool:
         return self.use_pose
 
-    def flow_guess(self, last, image, K_ba: torch.Tensor):
-        """BA-grid flow from keyframe `last` to a new frame that PoseNet's motion and the
-        keyframe's depth induce (a start for the motion filter's DIS), or None."""
-        if not self.use_pose or last.image is None:
+    def observe(self, image: np.ndarray) -> None:
+        """Every input frame, before the frontend decides on it."""
+        self._image = image
+        if not self.use_pose:
+            return
+        x = self.priors.prepare(image)
+        if self._prev is not None:
+            self._since_kf = self._since_kf @ self.priors.relative_pose(self._prev, x)[0].cpu()
+        self._prev = x
+
+    def _uses_priors(self, initialized: bool) -> bool:
+        return not (self.warmup_only and initialized)
+
+    def _pose_now(self, last, history) -> tuple[torch.Tensor, float]:
+        """G (world->camera) of the newest frame from PoseNet's motion since keyframe
+        `last`, in the map's scale, and the raw step length."""
+        T = self._since_kf.clone()
+        step = float(torch.linalg.norm(T[:3, 3]))
+        T[:3, 3] *= translation_scale(history)
+        return torch.linalg.inv(T) @ last.G, step
+
+    def flow_guess(self, last, history, K_ba: torch.Tensor):
+        """BA-grid flow from keyframe `last` to the newest frame that PoseNet's motion and
+        the keyframe's depth induce (a start for the motion filter's DIS), or None."""
+        if not self.use_pose or self._prev is None:
             return None
         from sginit_ros.geometry.projective import induced_flow
 
-        G_new = self._pose_after(last, image)
+        G_new, _ = self._pose_now(last, history)
         flow = induced_flow(last.G[None], G_new[None], last.disp[None], K_ba)[0]
         return flow.numpy().astype("float32")
 
-    def _pose_after(self, last, image) -> torch.Tensor:
-        """G (world->camera) of `image` from PoseNet's motion after keyframe `last`."""
-        T_last_new = self.priors.relative_pose(last.image, image)[0].cpu()
-        return torch.linalg.inv(T_last_new) @ last.G  # world->new = (new<-last)(last<-world)
-
-    def gives_prior_depth(self, initialized: bool) -> bool:
-        """Whether keyframe() takes DepthNet's inverse depth at this stage of the map."""
-        return self.use_depth and not (self.warmup_only and initialized)
-
-    def prior_inv_depth(self, image, shape) -> torch.Tensor:
-        return self.priors.inv_depth(image, size=shape)[0, 0].double().cpu()
-
-    def keyframe(self, image, history, shape, initialized):
-        G, disp = self.fallback.keyframe(image, history, shape, initialized)
-        if self.warmup_only and initialized:
-            return G, disp
-        if self.gives_prior_depth(initialized):
-            disp = self.prior_inv_depth(image, shape)
-        if self.use_pose and history and history[-1].image is not None:
-            G = self._pose_after(history[-1], image)
-        return G, disp
+    def keyframe(self, image, history, shape, initialized) -> KeyframeInit:
+        init = self.fallback.keyframe(image, history, shape, initialized)
+        if self._uses_priors(initialized):
+            if self.use_depth:
+                raw = self.priors.inv_depth(self._image if self._image is not None else image,
+                                            size=shape)[0, 0].double().cpu()
+                init.prior_disp = raw
+                init.disp = raw * depth_scale(history)
+            if self.use_pose and history and self._prev is not None:
+                init.G, init.prior_step = self._pose_now(history[-1], history)
+        self._since_kf = torch.eye(4, dtype=torch.float64)  # this frame is the new reference
+        return init

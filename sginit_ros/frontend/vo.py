@@ -62,7 +62,9 @@ class Keyframe:
     disp: torch.Tensor  # (h, w) BA-grid inverse depth
     session: int
     flow_from_prev: np.ndarray | None = None  # motion-filter flow from the previous keyframe (full res)
-    disp_prior: torch.Tensor | None = None  # the priors' inverse depth, for the DBA's prior residual
+    disp_prior: torch.Tensor | None = None  # the priors' inverse depth in the map's scale, for the DBA's prior residual
+    prior_disp: torch.Tensor | None = None  # DepthNet's own inverse depth (priors' scale)
+    prior_step: float | None = None  # PoseNet's step from the previous keyframe (priors' scale)
 
 
 @dataclass
@@ -83,7 +85,8 @@ class VisualOdometry:
         self.s = self.cfg.ba_downsample
         self.grid_hw = (self.size[0] // self.s, self.size[1] // self.s)
         self._operator_arg = operator
-        self.ba_params = BAParams(iterations=self.cfg.ba_iterations, prior_weight=self.cfg.depth_prior_weight)
+        self.ba_params = BAParams(iterations=self.cfg.ba_iterations, prior_weight=self.cfg.depth_prior_weight,
+                                  huber_px=self.cfg.huber_px)
         self.motion_dis = make_dis(self.cfg.motion_filter_preset)
         self.reset()
 
@@ -106,6 +109,8 @@ class VisualOdometry:
         self._last_pose = np.eye(4)
         self._mf_flow, self._mf_count = None, 0
         self._just_lost = False
+        if hasattr(self.initializer, "reset"):
+            self.initializer.reset()
 
     def track(self, frame: Frame) -> TrackResult:
         frame = resize_frame(frame, self.size)
@@ -120,6 +125,8 @@ class VisualOdometry:
             self.K_ba = torch.tensor([Kb[0, 0], Kb[1, 1], Kb[0, 2], Kb[1, 2]], dtype=torch.float64)
         image = frame.image if frame.image.ndim == 2 else cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
         image = np.ascontiguousarray(image)
+        if hasattr(self.initializer, "observe"):
+            self.initializer.observe(frame.image)  # SG-Init chains PoseNet over every frame
 
         if not self.active:
             kf = self._add_keyframe(frame, image)
@@ -134,7 +141,7 @@ class VisualOdometry:
         elif self.initialized and hasattr(self.initializer, "flow_guess"):
             # the priors' motion and depth give the first frame after a keyframe a start
             # too, so large motion is not under-read by DIS from zero
-            guess = self.initializer.flow_guess(last, image, self.K_ba)
+            guess = self.initializer.flow_guess(last, [self.keyframes[k] for k in self.active], self.K_ba)
             if guess is not None:
                 init = np.ascontiguousarray(upsample_flow(guess, self.s, image.shape[:2]), dtype=np.float32)
         # (a fresh one: OpenCV's DIS object keeps state between calls without an initial flow)
@@ -227,14 +234,18 @@ class VisualOdometry:
                       check=None) -> Keyframe:
         """check: the motion filter's photometric_check of flow_from_prev, when there is one."""
         history = [self.keyframes[i] for i in self.active]
-        G, disp = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
-        if history and check is not None and self.cfg.two_view_guess \
-                and not getattr(self.initializer, "provides_pose", False):
-            G = self._two_view_guess(history, check, G)
-        kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, disp, self.session, flow_from_prev)
-        gives_prior = getattr(self.initializer, "gives_prior_depth", None)
-        if self.cfg.depth_prior_weight > 0 and gives_prior is not None and gives_prior(self.initialized):
-            kf.disp_prior = disp.clone()
+        init = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
+        G = init.G
+        gives_pose = getattr(self.initializer, "provides_pose", False)
+        if history and check is not None:
+            if gives_pose and init.prior_step is not None and self.cfg.two_view_rotation:
+                G = self._two_view_rotation(history[-1], check, G)  # PoseNet's translation, two-view rotation
+            elif self.cfg.two_view_guess and not gives_pose:
+                G = self._two_view_guess(history, check, G)
+        kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, init.disp, self.session, flow_from_prev,
+                      prior_disp=init.prior_disp, prior_step=init.prior_step)
+        if self.cfg.depth_prior_weight > 0 and init.prior_disp is not None:
+            kf.disp_prior = init.disp.clone()
         self._next_id += 1
         self.keyframes[kf.id] = kf
         self.active.append(kf.id)
@@ -271,10 +282,13 @@ class VisualOdometry:
         grid = pixel_grid(*self.grid_hw)
         newest = ids[-1]
         valid_share = 0.0
+        # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
+        # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
+        hint = None if getattr(self.initializer, "provides_pose", False) else self._chain_flow
         for _ in range(rounds):
             proj = project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid)
             induced = (proj.coords - grid).numpy().astype(np.float32)
-            targets, weights = self.operator.targets(images, edges, induced, self._chain_flow)
+            targets, weights = self.operator.targets(images, edges, induced, hint)
             tw = torch.from_numpy(weights).double()
             G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed,
                                   self.ba_params, prior)
@@ -293,6 +307,16 @@ class VisualOdometry:
             return None
         none = torch.full(self.grid_hw, float("nan"), dtype=torch.float64)
         return torch.stack([none if p is None else p for p in priors])
+
+    def _two_view_rotation(self, last, check, G_init: torch.Tensor) -> torch.Tensor:
+        """The initializer's pose with its rotation relative to `last` replaced by the
+        essential matrix's of the motion-filter flow (its translation is kept)."""
+        guess = relative_pose_from_flow(*check, self.K_full)
+        if guess is None:
+            return G_init
+        T_new_last = G_init @ torch.linalg.inv(last.G)
+        T_new_last[:3, :3] = torch.from_numpy(guess[0][:3, :3])
+        return T_new_last @ last.G
 
     def _two_view_guess(self, history, check, G_init: torch.Tensor) -> torch.Tensor:
         """Rotation and translation direction from the essential matrix of the motion-filter
@@ -361,5 +385,5 @@ class VisualOdometry:
         tw = torch.from_numpy(weight).double()[None]
         G, _, _ = dense_ba(G, disp, self.K_ba, torch.tensor([0]), torch.tensor([1]),
                            torch.from_numpy(target).double()[None], tw, torch.tensor([True, False]),
-                           BAParams(iterations=4, motion_only=True))
+                           BAParams(iterations=4, motion_only=True, huber_px=self.cfg.huber_px))
         return (kf.G @ se3_inv(G[1])).numpy()

@@ -36,8 +36,9 @@ def test_keyframes_start_from_the_priors(mode, priors):
     src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
     vo = build_vo(_cfg(mode), priors)
     first = vo.track(src[0])
-    # the engine hands the priors its grey working image
-    expected = priors.inv_depth(vo.keyframes[0].image, size=vo.grid_hw)[0, 0].double().numpy()
+    # the engine hands the priors the colour frame at its working size
+    colour = [resize_frame(f, vo.size).image for f in src]
+    expected = priors.inv_depth(colour[0], size=vo.grid_hw)[0, 0].double().numpy()
     if PRIOR_MODES[mode]["use_depth"]:
         assert np.allclose(vo.keyframes[0].disp.numpy(), expected, atol=1e-6)
     else:
@@ -46,10 +47,14 @@ def test_keyframes_start_from_the_priors(mode, priors):
         r = vo.track(f)
         assert np.isfinite(r.T_world_cam).all()
         if len(vo.keyframes) == 2 and r.is_keyframe and PRIOR_MODES[mode]["use_pose"]:
-            # before the warm-up optimisation: the second keyframe sits where PoseNet puts it
+            # before the warm-up optimisation: the second keyframe sits where PoseNet's
+            # frame-to-frame motion, chained since the first keyframe, puts it
             k0, k1 = vo.keyframes[0], vo.keyframes[1]
-            T_01 = priors.relative_pose(k0.image, k1.image)[0]
+            T_01 = torch.eye(4, dtype=torch.float64)
+            for n in range(k1.frame_index):
+                T_01 = T_01 @ priors.relative_pose(colour[n], colour[n + 1])[0]
             assert torch.allclose(k1.G, torch.linalg.inv(T_01) @ k0.G, atol=1e-6)
+            assert k1.prior_step == pytest.approx(float(torch.linalg.norm(T_01[:3, 3])))
     assert first.is_keyframe and len(vo.finish().T_world_cam) == len(src)
 
 
@@ -72,7 +77,8 @@ def test_sginit_motion_filter_starts_from_the_prior_induced_flow(priors):
     for f in src:
         vo.track(f)
     assert vo.initialized and calls, "the motion filter never asked the priors for a flow guess"
-    assert original(vo.keyframes[vo.active[-1]], vo.keyframes[vo.active[-1]].image, vo.K_ba).shape == (*vo.grid_hw, 2)
+    history = [vo.keyframes[k] for k in vo.active]
+    assert original(history[-1], history, vo.K_ba).shape == (*vo.grid_hw, 2)
 
 
 def test_depth_prior_residual_pulls_keyframe_depth_towards_depthnet(priors):
@@ -87,10 +93,51 @@ def test_depth_prior_residual_pulls_keyframe_depth_towards_depthnet(priors):
         if weight == 0:
             assert not kfs  # no prior is kept when the residual is off
             kfs = list(vo.keyframes.values())
-            return float(np.mean([(k.disp - priors.inv_depth(k.image, size=vo.grid_hw)[0, 0].double()).abs().mean()
-                                  for k in kfs if k.image is not None]))
+            return float(np.mean([(k.disp - k.prior_disp).abs().mean() for k in kfs]))
         assert len(kfs) == len(vo.keyframes) >= 4
         return float(np.mean([(k.disp - k.disp_prior).abs().mean() for k in kfs]))
 
     free, pulled = gap(0.0), gap(1e6)
     assert pulled < 0.2 * free, (free, pulled)
+
+
+def test_priors_are_rescaled_to_the_map_over_recent_keyframes():
+    from types import SimpleNamespace
+
+    from sginit_ros.frontend.initializers import depth_scale, translation_scale
+    from sginit_ros.geometry.lie import se3_inv
+
+    def kf(x, disp, prior_disp, step):
+        T = torch.eye(4, dtype=torch.float64)
+        T[0, 3] = x  # camera centre along x in the map
+        return SimpleNamespace(G=se3_inv(T), disp=torch.full((2, 3), disp, dtype=torch.float64),
+                               prior_disp=torch.full((2, 3), prior_disp, dtype=torch.float64), prior_step=step)
+
+    # the BA has stretched the map: steps of 2 where PoseNet said 0.5, inverse depth halved
+    history = [kf(2.0 * n, 0.5, 1.0, 0.5) for n in range(5)]
+    assert translation_scale(history) == pytest.approx(4.0)
+    assert depth_scale(history) == pytest.approx(0.5)
+    # nothing to compare with yet: the priors' own scale
+    assert translation_scale(history[:1]) == 1.0
+    assert depth_scale([SimpleNamespace(prior_disp=None)]) == 1.0
+    # a static keyframe (PoseNet step 0) is left out rather than dividing by zero
+    history[2].prior_step = 0.0
+    assert translation_scale(history) == pytest.approx(4.0)
+
+
+def test_default_cv_keeps_its_constant_velocity_pose_instead_of_the_two_view_guess():
+    src = SyntheticSource("urban", frames=10, seed=7, size=(96, 320))
+    starts = {}
+    for mode in ("default", "default_cv"):
+        cfg = from_flat({"frontend.warmup_keyframes": 50, "frontend.window_keyframes": 50},
+                        base=_cfg(mode))  # no BA: initial poses only
+        vo = build_vo(cfg)
+        for f in src:
+            vo.track(f)
+        kfs = [vo.keyframes[k] for k in sorted(vo.keyframes)]
+        assert len(kfs) >= 3
+        starts[mode] = kfs
+    # constant velocity from a standing start stays put; the default's two-view guess moves
+    eye = torch.eye(4, dtype=torch.float64)
+    assert all(torch.allclose(k.G, eye) for k in starts["default_cv"])
+    assert not all(torch.allclose(k.G, eye) for k in starts["default"])
