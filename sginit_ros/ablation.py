@@ -84,9 +84,11 @@ def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
             "fps": round(len(traj.stamps_ns) / seconds, 2)}
 
 
-def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = None, progress=None) -> list[dict]:
+def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = None, progress=None,
+              on_row=None) -> list[dict]:
     """Rows (sequence, mode, priors label, metrics). Modes that need priors run
-    once per checkpoint; the prior-free modes run once."""
+    once per checkpoint; the prior-free modes run once. on_row(rows) after each run
+    (so an interrupted hour-long suite keeps what it measured)."""
     from sginit_ros.priors.api import Priors
 
     cfg = cfg or SginitConfig()
@@ -101,6 +103,8 @@ def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = N
             for label, pri in ([("-", None)] if mode in PRIOR_FREE_MODES else loaded.items()):
                 run_cfg = replace(cfg, init=replace(cfg.init, mode=mode))
                 rows.append({"sequence": drive.name, "mode": mode, "priors": label, **_run_one(drive, run_cfg, pri)})
+                if on_row:
+                    on_row(rows)
                 if progress:
                     r = rows[-1]
                     progress(f"{drive.name} {mode} {label}: ATE-dagger {r['ate_sim3']} m ({r['ate_sim3_pct']}%)")

@@ -231,12 +231,16 @@ def _cmd_bench(args) -> int:
     cfg = load_yaml(args.config) if args.config else SginitConfig()
     if args.kitti is not None:
         ablation.KITTI_SEQ_A = args.kitti
-    rows = ablation.run_suite(ablation.SUITES[args.suite], priors, cfg, progress=lambda m: print(m, file=sys.stderr))
+    def save(rows):  # after every run: an interrupted suite keeps its rows
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "rows.json").write_text(json.dumps(rows, indent=2))
+            (args.out / "table.md").write_text(ablation.markdown_table(ablation.summarise(rows)))
+
+    rows = ablation.run_suite(ablation.SUITES[args.suite], priors, cfg, progress=lambda m: print(m, file=sys.stderr),
+                              on_row=save)
     summary = ablation.summarise(rows)
-    if args.out is not None:
-        args.out.mkdir(parents=True)
-        (args.out / "rows.json").write_text(json.dumps(rows, indent=2))
-        (args.out / "table.md").write_text(ablation.markdown_table(summary))
+    save(rows)
     print(json.dumps({"suite": args.suite, "priors": priors, "summary": summary, "runs": rows}, indent=2))
     return 0
 

@@ -15,8 +15,9 @@ def test_suite_runs_each_mode_once_per_checkpoint_and_summarises(tmp_path):
     cfg = from_flat({"frontend.image_height": 96, "frontend.image_width": 320, "frontend.warmup_keyframes": 3,
                      "frontend.window_keyframes": 4}, base=SginitConfig())
     suite = ablation.Suite(("urban",), (1,), 10, ("default", "posenet_only"), False)
-    rows = ablation.run_suite(suite, {"a": str(ckpt), "b": str(ckpt)}, cfg)
-    assert [(r["mode"], r["priors"]) for r in rows] == [("default", "-"), ("posenet_only", "a"), ("posenet_only", "b")]
+    seen = []
+    rows = ablation.run_suite(suite, {"a": str(ckpt), "b": str(ckpt)}, cfg, on_row=lambda rs: seen.append(len(rs)))
+    assert seen == [1, 2, 3]  # the rows so far after every run    assert [(r["mode"], r["priors"]) for r in rows] == [("default", "-"), ("posenet_only", "a"), ("posenet_only", "b")]
     assert rows[1]["ate_sim3"] == rows[2]["ate_sim3"]  # same checkpoint, same drive: same result
     for r in rows:
         assert r["failed"] == (r["ate_sim3_pct"] > ablation.FAILURE_PCT or r["lost_frames"] > 0) and r["fps"] > 0
