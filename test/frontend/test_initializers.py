@@ -34,7 +34,8 @@ def test_prior_modes_need_a_checkpoint_and_unknown_modes_are_rejected():
 @pytest.mark.parametrize("mode", sorted(PRIOR_MODES))
 def test_keyframes_start_from_the_priors(mode, priors):
     src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
-    vo = build_vo(_cfg(mode), priors)
+    # the pure priors: no two-view rotation in place of PoseNet's (tested below)
+    vo = build_vo(from_flat({"frontend.two_view_rotation": False}, base=_cfg(mode)), priors)
     first = vo.track(src[0])
     # the engine hands the priors the colour frame at its working size
     colour = [resize_frame(f, vo.size).image for f in src]
@@ -141,3 +142,20 @@ def test_default_cv_keeps_its_constant_velocity_pose_instead_of_the_two_view_gue
     eye = torch.eye(4, dtype=torch.float64)
     assert all(torch.allclose(k.G, eye) for k in starts["default_cv"])
     assert not all(torch.allclose(k.G, eye) for k in starts["default"])
+
+
+def test_two_view_rotation_keeps_posenet_translation_and_replaces_its_rotation(priors):
+    src = SyntheticSource("turns", frames=12, seed=7, size=(96, 320))
+    vo = build_vo(_cfg("sginit"), priors)
+    colour = [resize_frame(f, vo.size).image for f in src]
+    for f in src:
+        vo.track(f)
+        if len(vo.keyframes) == 2:
+            break
+    k0, k1 = vo.keyframes[0], vo.keyframes[1]
+    T_01 = torch.eye(4, dtype=torch.float64)
+    for n in range(k1.frame_index):
+        T_01 = T_01 @ priors.relative_pose(colour[n], colour[n + 1])[0]
+    T_10 = k1.G @ torch.linalg.inv(k0.G)  # what the keyframe started from (before any BA)
+    assert torch.allclose(T_10[:3, 3], torch.linalg.inv(T_01)[:3, 3], atol=1e-9)
+    assert not torch.allclose(T_10[:3, :3], torch.linalg.inv(T_01)[:3, :3], atol=1e-4)
