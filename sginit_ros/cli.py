@@ -240,7 +240,6 @@ def _cmd_bench(args) -> int:
     rows = ablation.run_suite(ablation.SUITES[args.suite], priors, cfg, progress=lambda m: print(m, file=sys.stderr),
                               on_row=save)
     summary = ablation.summarise(rows)
-    save(rows)
     print(json.dumps({"suite": args.suite, "priors": priors, "summary": summary, "runs": rows}, indent=2))
     return 0
 

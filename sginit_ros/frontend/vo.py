@@ -238,7 +238,7 @@ class VisualOdometry:
         G = init.G
         gives_pose = getattr(self.initializer, "provides_pose", False)
         if history and check is not None:
-            if gives_pose and init.prior_step is not None and self.cfg.two_view_rotation:
+            if init.prior_step is not None and self.cfg.two_view_rotation:  # (only PoseNet gives a step)
                 G = self._two_view_rotation(history[-1], check, G)  # PoseNet's translation, two-view rotation
             elif self.cfg.two_view_guess and not gives_pose:
                 G = self._two_view_guess(history, check, G)

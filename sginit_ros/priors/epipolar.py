@@ -16,7 +16,7 @@ def _rotation_vector(R: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(R)[0].ravel()
 
 
-def consecutive_rotations(images: np.ndarray, K: np.ndarray, progress=None) -> tuple[np.ndarray, np.ndarray]:
+def consecutive_rotations(images: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For frames t, t+1 of an N×H×W×3 recording: the rotation vector of T_{t+1,t}
     (PoseNet's net(t, t+1) convention), (N-1, 3) float32, and whether the two-view
     geometry gave one, (N-1,) bool (too little parallax or too few inliers: no)."""
@@ -30,8 +30,6 @@ def consecutive_rotations(images: np.ndarray, K: np.ndarray, progress=None) -> t
                                         stride=4, min_parallax=0.5)
         if found is not None:
             rot[t], valid[t] = _rotation_vector(found[0][:3, :3]), True
-        if progress:
-            progress(1)
     return rot, valid
 
 

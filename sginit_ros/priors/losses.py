@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from sginit_ros.geometry.lie import so3_exp
 from sginit_ros.priors.reprojection import backproject
 
 SSIM_WEIGHT = 0.85
@@ -148,8 +149,6 @@ def ranking_loss(depth: torch.Tensor, pseudo_depth: torch.Tensor, valid: torch.T
 def rotation_loss(R_pred: torch.Tensor, rotvec_ref: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """Mean angle (rad) between predicted rotations (..., 3, 3) and reference rotation
     vectors (..., 3) where valid; 0 when none is."""
-    from sginit_ros.geometry.lie import so3_exp
-
     R_ref = so3_exp(rotvec_ref.to(R_pred.dtype))
     M = R_pred @ R_ref.transpose(-1, -2)
     # the angle from the trace, kept away from arccos' infinite slope at 0 and pi

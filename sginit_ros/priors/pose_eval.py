@@ -8,7 +8,8 @@ import numpy as np
 from sginit_ros.data.frame import DataError
 
 
-def _angle_deg(R: np.ndarray) -> float:
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of a 3x3 rotation matrix, degrees."""
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
@@ -18,7 +19,8 @@ def relative_pose_errors(T_gt: np.ndarray, T_pred: np.ndarray) -> dict | None:
     n_gt, n_pred = np.linalg.norm(t_gt), np.linalg.norm(t_pred)
     if n_gt < 1e-6 or n_pred < 1e-12:
         return None
-    return {"rot_err_deg": _angle_deg(T_gt[:3, :3].T @ T_pred[:3, :3]), "rot_gt_deg": _angle_deg(T_gt[:3, :3]),
+    return {"rot_err_deg": rotation_angle_deg(T_gt[:3, :3].T @ T_pred[:3, :3]),
+            "rot_gt_deg": rotation_angle_deg(T_gt[:3, :3]),
             "dir_err_deg": float(np.degrees(np.arccos(np.clip(t_gt @ t_pred / (n_gt * n_pred), -1.0, 1.0)))),
             "scale": float(n_gt / n_pred)}
 

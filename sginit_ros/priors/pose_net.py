@@ -13,7 +13,7 @@ from sginit_ros.priors.resnet import ENCODER_CHANNELS, ResnetEncoder
 
 POSE_FORMATS = ("axisangle_translation", "translation_euler")
 # Monodepth2 and SC-Depth scale the whole 6-vector by 0.01; their released weights need it.
-RELEASED_TRANSLATION_SCALE = 0.01
+RELEASED_OUTPUT_SCALE = 0.01
 
 
 class PoseDecoder(nn.Module):
@@ -63,21 +63,21 @@ def vector_to_transform(vec: torch.Tensor, pose_format: str = "axisangle_transla
 
 
 class PoseNet(nn.Module):
-    """translation_scale multiplies the translation part of the head's output.
-    The released networks use 0.01 (the same as the rotation); trained from
+    """translation_scale and rotation_scale scale the two parts of the head's output.
+    The released networks use 0.01 for both; trained from
     scratch on a short budget that keeps the translation ~100x below a metric
     step for thousands of steps, so the depth collapses onto its lower bound to
     compensate. `sginit train` therefore uses 1.0 (see TrainConfig)."""
 
     def __init__(self, pose_format: str = "axisangle_translation",
-                 translation_scale: float = RELEASED_TRANSLATION_SCALE,
-                 rotation_scale: float = RELEASED_TRANSLATION_SCALE):
+                 translation_scale: float = RELEASED_OUTPUT_SCALE,
+                 rotation_scale: float = RELEASED_OUTPUT_SCALE):
         super().__init__()
         if pose_format not in POSE_FORMATS:
             raise ValueError(f"unknown pose format {pose_format!r}")
         self.pose_format = pose_format
-        self.translation_gain = translation_scale / RELEASED_TRANSLATION_SCALE
-        self.rotation_gain = rotation_scale / RELEASED_TRANSLATION_SCALE
+        self.translation_gain = translation_scale / RELEASED_OUTPUT_SCALE
+        self.rotation_gain = rotation_scale / RELEASED_OUTPUT_SCALE
         self.encoder = ResnetEncoder(2)
         self.decoder = PoseDecoder()
 

@@ -75,6 +75,12 @@ class PriorsModel(nn.Module):
         self.depth_net, self.pose_net = ckpt.depth_net, ckpt.pose_net
         self.cfg = cfg
 
+    def train(self, mode: bool = True) -> "PriorsModel":
+        super().train(mode)
+        if self.cfg.freeze_depth:
+            self.depth_net.eval()  # a fixed DepthNet keeps its batch-norm statistics too
+        return self
+
     def forward(self, images: torch.Tensor, K: torch.Tensor, net_images: torch.Tensor,
                 pseudo: torch.Tensor | None = None, rotations: tuple | None = None) -> dict:
         """rotations: (B×2×3 two-view rotation vectors of pairs (t-1, t), (t, t+1), B×2 valid)."""
@@ -83,7 +89,7 @@ class PriorsModel(nn.Module):
         n_prev, n_tgt, n_nxt = net_images[:, 0], net_images[:, 1], net_images[:, 2]
         if cfg.freeze_depth:
             with torch.no_grad():
-                sigmoids = self.depth_net.eval()(n_tgt)
+                sigmoids = self.depth_net(n_tgt)
         else:
             sigmoids = self.depth_net(n_tgt)
         T_nxt_tgt = self.pose_net(n_tgt, n_nxt)  # net(a, b) = T_b_a

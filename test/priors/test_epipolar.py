@@ -6,10 +6,7 @@ from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.geometry.lie import so3_exp
 from sginit_ros.priors.epipolar import consecutive_rotations, mirror_rotations
 from sginit_ros.priors.losses import rotation_loss
-
-
-def _angle_deg(R):
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+from sginit_ros.priors.pose_eval import rotation_angle_deg
 
 
 def test_two_view_rotations_of_a_turning_drive_match_ground_truth():
@@ -22,8 +19,8 @@ def test_two_view_rotations_of_a_turning_drive_match_ground_truth():
     for t in np.flatnonzero(valid):
         R_gt = (np.linalg.inv(gt[t + 1]) @ gt[t])[:3, :3]  # T_{t+1,t}
         R = so3_exp(torch.from_numpy(rot[t]).double()).numpy()
-        errors.append(_angle_deg(R_gt.T @ R))
-        turns.append(_angle_deg(R_gt))
+        errors.append(rotation_angle_deg(R_gt.T @ R))
+        turns.append(rotation_angle_deg(R_gt))
     errors, turns = np.array(errors), np.array(turns)
     turning = turns > 2.0
     assert turning.sum() >= 5  # the drive really turns (4.5 deg a frame)
