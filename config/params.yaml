@@ -37,6 +37,7 @@ vo_node:
       fb_sigma: 0.5          # forward-backward consistency scale (px)
       photo_sigma: 12.0      # photometric error scale (grey levels)
       flow_recompute_px: 0.25  # recompute an edge's flow when its induced flow moved this much (BA px)
+      flow_recompute_window: 2  # only edges touching the newest 2 keyframes are recomputed (0 = all)
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)

@@ -163,22 +163,7 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     Hii = -(Hij @ Ad)
     gi = -(AdT @ gj[..., None])[..., 0]
 
-    H = torch.zeros(M, 6, M, 6, dtype=dt)
-    g = torch.zeros(M, 6, dtype=dt)
-    vi, vj = var[ii], var[jj]
-    for e in range(E):
-        a, b = int(vi[e]), int(vj[e])
-        if a >= 0:
-            H[a, :, a, :] += Hii[e]
-            g[a] += gi[e]
-        if b >= 0:
-            H[b, :, b, :] += Hjj[e]
-            g[b] += gj[e]
-        if a >= 0 and b >= 0:
-            H[a, :, b, :] += Hij[e]
-            H[b, :, a, :] += Hij[e].T
-    H = H.reshape(6 * M, 6 * M)
-    g = g.reshape(6 * M)
+    H, g = _assemble_pose_system(Hii, Hjj, Hij, gi, gj, var[ii], var[jj], M)
 
     if params.motion_only:
         dxi = _solve(H, g, lm, params.ep)
@@ -194,40 +179,51 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
         bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
     Ej = (WJj * Jd[..., None]).sum(2)  # (E, n, 6)
     Ei = -(Ej @ Ad)
-    # Pose-depth coupling per depth map k: only the poses of the edges leaving k touch it,
-    # so E is kept as a few (n, 6) blocks per keyframe instead of a dense (N, n, 6M) array.
-    blocks: dict[int, dict[int, torch.Tensor]] = {}
-    for e in range(E):
-        k, a, b = int(ii[e]), int(vi[e]), int(vj[e])
-        per_k = blocks.setdefault(k, {})
-        for var, blk in ((a, Ei[e]), (b, Ej[e])):
-            if var >= 0:
-                per_k[var] = per_k[var] + blk if var in per_k else blk
     Cinv = 1.0 / C
-    if M:
-        S = H.reshape(M, 6, M, 6).clone()
-        rhs = g.reshape(M, 6).clone()
-        for k, per_k in blocks.items():
-            ck, wk = Cinv[k], Cinv[k] * bz[k]
-            items = list(per_k.items())
-            for p, Bp in items:
-                rhs[p] -= Bp.T @ wk
-                CBp = Bp * ck[:, None]
-                for q, Bq in items:
-                    S[p, :, q, :] -= CBp.T @ Bq
-        dxi = _solve(S.reshape(6 * M, 6 * M), rhs.reshape(6 * M), lm, params.ep)
-        if dxi is None:
-            return None
-        x = dxi.reshape(M, 6)
-        ex = torch.zeros(N, n, dtype=dt)
-        for k, per_k in blocks.items():
-            for p, Bp in per_k.items():
-                ex[k] += Bp @ x[p]
-        dd = Cinv * (bz - ex)
-    else:
-        dxi = torch.zeros(0, dtype=dt)
-        dd = Cinv * bz
-    return dxi, dd
+    if not M:
+        return torch.zeros(0, dtype=dt), Cinv * bz
+    # Pose-depth coupling per depth map k: only the poses of the edges leaving k touch it,
+    # so it is kept as one (n, 6) block per (depth map, free pose) pair ("slot") instead
+    # of a dense (N, n, 6M) array.
+    slot_k, slot_var, B = _coupling_slots(Ei, Ej, ii, var[ii], var[jj], M)
+    # Schur complement S = H - sum_k B_k^T C_k^-1 B_k over the slot pairs sharing a depth map.
+    p, q = (slot_k[:, None] == slot_k[None, :]).nonzero(as_tuple=True)
+    CB = B * Cinv[slot_k][..., None]
+    S = H.reshape(M, 6, M, 6).permute(0, 2, 1, 3).reshape(M * M, 6, 6).clone()
+    S.index_add_(0, slot_var[p] * M + slot_var[q], -torch.bmm(CB[p].transpose(1, 2), B[q]))
+    S = S.reshape(M, M, 6, 6).permute(0, 2, 1, 3).reshape(6 * M, 6 * M)
+    rhs = g.reshape(M, 6).index_add(0, slot_var, -torch.einsum("snd,sn->sd", B, (Cinv * bz)[slot_k]))
+    dxi = _solve(S, rhs.reshape(6 * M), lm, params.ep)
+    if dxi is None:
+        return None
+    x = dxi.reshape(M, 6)
+    ex = torch.zeros(N, n, dtype=dt).index_add_(0, slot_k, torch.einsum("snd,sd->sn", B, x[slot_var]))
+    return dxi, Cinv * (bz - ex)
+
+
+def _assemble_pose_system(Hii, Hjj, Hij, gi, gj, vi, vj, M):
+    """Sum the per-edge 6x6 blocks into the (6M, 6M) pose system and (6M,) gradient;
+    vi, vj: each edge's free-pose index (-1 for a fixed pose)."""
+    dt = Hii.dtype
+    a_ok, b_ok = vi >= 0, vj >= 0
+    both = a_ok & b_ok
+    keys = torch.cat([vi[a_ok] * (M + 1), vj[b_ok] * (M + 1), vi[both] * M + vj[both], vj[both] * M + vi[both]])
+    blocks = torch.cat([Hii[a_ok], Hjj[b_ok], Hij[both], Hij[both].transpose(1, 2)])
+    H = torch.zeros(M * M, 6, 6, dtype=dt).index_add_(0, keys, blocks)
+    g = torch.zeros(M, 6, dtype=dt).index_add_(0, torch.cat([vi[a_ok], vj[b_ok]]), torch.cat([gi[a_ok], gj[b_ok]]))
+    return H.reshape(M, M, 6, 6).permute(0, 2, 1, 3).reshape(6 * M, 6 * M), g.reshape(6 * M)
+
+
+def _coupling_slots(Ei, Ej, ii, vi, vj, M):
+    """The pose-depth coupling blocks of every edge (Ei for its source pose, Ej for its
+    target pose, both on the source's depth map), summed per (depth map, free pose):
+    returns each slot's depth map, pose index and (n, 6) block."""
+    a_ok, b_ok = vi >= 0, vj >= 0
+    k = torch.cat([ii[a_ok], ii[b_ok]])
+    v = torch.cat([vi[a_ok], vj[b_ok]])
+    keys, inverse = torch.unique(k * M + v, return_inverse=True)
+    B = torch.zeros(len(keys), *Ei.shape[1:], dtype=Ei.dtype).index_add_(0, inverse, torch.cat([Ei[a_ok], Ej[b_ok]]))
+    return keys // M, keys % M, B
 
 
 def _solve(A: torch.Tensor, b: torch.Tensor, lm: float, ep: float) -> torch.Tensor | None:

@@ -37,6 +37,7 @@ class DisParams:
     fb_sigma: float = 0.5  # full-resolution pixels; outliers must be weighted hard (lessons)
     photo_sigma: float = 12.0  # grey levels
     recompute_threshold: float = 0.25  # BA-grid pixels of change in the induced flow
+    recompute_window: int = 0  # > 0: edges between older keyframes keep their flow (ids grow with time)
 
 
 def make_dis(preset: str) -> cv2.DISOpticalFlow:
@@ -69,9 +70,11 @@ class DisFlowOperator:
         targets = np.zeros((E, h, w, 2), np.float32)
         weights = np.zeros((E, h, w, 2), np.float32)
         todo = []
+        settled = self._settled(edges)
         for e, key in enumerate(edges):
             cached = self._cache.get(key)
-            if cached is not None and np.abs(cached[0] - induced[e]).mean() < self.p.recompute_threshold:
+            if cached is not None and (settled[e] or
+                                       np.abs(cached[0] - induced[e]).mean() < self.p.recompute_threshold):
                 targets[e], weights[e] = cached[1], cached[2]
             else:
                 todo.append(e)
@@ -100,6 +103,14 @@ class DisFlowOperator:
                 done.add(back)
         return targets, weights
 
+    def _settled(self, edges) -> list[bool]:
+        """Per edge: both ends older than the newest recompute_window keyframes of the graph."""
+        if self.p.recompute_window <= 0:
+            return [False] * len(edges)
+        ids = sorted({k for edge in edges for k in edge})
+        oldest_recent = ids[-self.p.recompute_window] if len(ids) >= self.p.recompute_window else ids[0]
+        return [max(edge) < oldest_recent for edge in edges]
+
     def _pair(self, img_i, img_j, init_ij, init_ji):
         f = self.dis.calc(img_i, img_j, np.ascontiguousarray(init_ij, dtype=np.float32))
         b = self.dis.calc(img_j, img_i, np.ascontiguousarray(init_ji, dtype=np.float32))
@@ -111,9 +122,11 @@ class DisFlowOperator:
         xy, photo, inside = photometric_check(img_a, img_b, f_ab)
         back = cv2.remap(f_ba, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=(1e4, 1e4))
-        fb = np.linalg.norm(f_ab + back, axis=-1)
-        conf = np.exp(-(fb / self.p.fb_sigma) ** 2) * np.exp(-(photo / self.p.photo_sigma) ** 2) * inside
-        return pool_to_grid(xy, conf.astype(np.float32), self.s)
+        fb = f_ab + back
+        fb2 = fb[..., 0] * fb[..., 0] + fb[..., 1] * fb[..., 1]  # squared: no square root needed
+        conf = np.exp(-(fb2 / np.float32(self.p.fb_sigma ** 2) + (photo / np.float32(self.p.photo_sigma)) ** 2))
+        conf *= inside
+        return pool_to_grid(xy, conf.astype(np.float32, copy=False), self.s)
 
 
 @lru_cache(maxsize=4)
@@ -143,7 +156,7 @@ def photometric_check(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray)
     xy = full_grid(h, w) + flow_ab
     mx, my = xy[..., 0], xy[..., 1]
     warped = cv2.remap(img_b, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    photo = np.abs(warped.astype(np.float32) - img_a.astype(np.float32))
+    photo = cv2.absdiff(warped, img_a).astype(np.float32)
     inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
     return xy, photo, inside
 

@@ -94,7 +94,8 @@ class VisualOdometry:
     def reset(self) -> None:
         """Forget everything (a new recording or camera)."""
         self.operator = self._operator_arg or DisFlowOperator(
-            self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma, self.cfg.flow_recompute_px))
+            self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma, self.cfg.flow_recompute_px,
+                               self.cfg.flow_recompute_window))
         self.keyframes: dict[int, Keyframe] = {}
         self.active: list[int] = []
         self.edges: list[tuple[int, int]] = []
@@ -148,7 +149,7 @@ class VisualOdometry:
         dis = self.motion_dis if init is not None else make_dis(self.cfg.motion_filter_preset)
         flow = dis.calc(last.image, image, init)
         self._mf_flow, self._mf_count = flow, self._mf_count + 1
-        motion = float(np.linalg.norm(flow, axis=-1).mean()) / self.s
+        motion = float(np.hypot(flow[..., 0], flow[..., 1]).mean()) / self.s
         # A flow that no longer explains the image means the motion outgrew what DIS can
         # measure from here: that frame needs a keyframe too.
         check = photometric_check(last.image, image, flow)

@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""VO engine memory over a long drive, as JSON: resident memory (RSS) of this process
+at checkpoints, keyframes so far and frames/s of the engine alone (rendering is not
+timed), so "memory flat between 500 and 2000 frames" (issue 4) can be checked.
+
+Frames are rendered one at a time and dropped after tracking, so the frames themselves
+do not grow the process. The growth that remains is the engine's: the per-frame record
+and each retired keyframe's pose and BA-grid depth (kept for the final trajectory).
+
+  .venv/bin/python bench/engine_memory.py --frames 2000 --checkpoints 500 1000 1500 2000
+"""
+import argparse
+import json
+import os
+import resource
+import time
+
+from sginit_ros.config import SginitConfig, from_flat
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.eval.trajectory_metrics import trajectory_errors
+from sginit_ros.pipeline import build_vo
+
+
+def rss_mb() -> float:
+    """Current resident set size (not the peak) from /proc."""
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="urban")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--checkpoints", type=int, nargs="+", default=[500, 1000, 1500, 2000])
+    ap.add_argument("--set", nargs="*", default=[], help="config overrides KEY=VALUE (YAML values)")
+    args = ap.parse_args()
+    import yaml
+
+    overrides = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)}
+    cfg = from_flat(overrides, base=SginitConfig())
+    source = SyntheticSource(args.preset, frames=args.frames, seed=args.seed,
+                             size=(cfg.frontend.image_height, cfg.frontend.image_width))
+    vo = build_vo(cfg)
+    checkpoints, engine_s = [], 0.0
+    wanted = sorted(c for c in set(args.checkpoints) if 0 < c <= args.frames)
+    for n in range(args.frames):
+        frame = source[n]
+        t = time.perf_counter()
+        vo.track(frame)
+        engine_s += time.perf_counter() - t
+        if wanted and n + 1 == wanted[0]:
+            wanted.pop(0)
+            checkpoints.append({"frames": n + 1, "rss_mb": round(rss_mb(), 1), "keyframes": vo.keyframe_count,
+                                "engine_fps": round((n + 1) / engine_s, 2)})
+            print(json.dumps(checkpoints[-1]), flush=True)
+    traj = vo.finish()
+    err = trajectory_errors(source.gt_poses, traj.T_world_cam)
+    growth = None
+    if len(checkpoints) >= 2:
+        first, last = checkpoints[0], checkpoints[-1]
+        growth = round((last["rss_mb"] - first["rss_mb"]) / (last["frames"] - first["frames"]) * 1000, 2)
+    print(json.dumps({"sequence": f"{args.preset}/{args.seed}", "frames": args.frames, "overrides": overrides,
+                      "checkpoints": checkpoints, "rss_growth_mb_per_1000_frames": growth,
+                      "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                      "lost": vo.lost_count, "ate_sim3": round(err["ate_sim3"], 3),
+                      "ate_sim3_pct": round(100 * err["ate_sim3"] / max(err["path_length_m"], 1e-9), 3)}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
