@@ -3,9 +3,10 @@
 at checkpoints, keyframes so far and frames/s of the engine alone (rendering is not
 timed), so "memory flat between 500 and 2000 frames" (issue 4) can be checked.
 
-Frames are rendered one at a time and dropped after tracking, so the frames themselves
-do not grow the process. The growth that remains is the engine's: the per-frame record
-and each retired keyframe's pose and BA-grid depth (kept for the final trajectory).
+A drive of --loop-frames frames is rendered once and played forwards and backwards
+(the camera stops and reverses at each end), so the frames and the renderer take fixed
+memory and any growth is the engine's: the per-frame record and each retired keyframe's
+pose and BA-grid depth, kept for the final trajectory.
 
   .venv/bin/python bench/engine_memory.py --frames 2000 --checkpoints 500 1000 1500 2000
 """
@@ -15,7 +16,10 @@ import os
 import resource
 import time
 
+import numpy as np
+
 from sginit_ros.config import SginitConfig, from_flat
+from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.pipeline import build_vo
@@ -28,25 +32,37 @@ def rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+def ping_pong(n: int, total: int) -> np.ndarray:
+    """Frame indices 0..n-1, n-2..0, 1..n-1, ... for `total` frames."""
+    if n == 1:
+        return np.zeros(total, dtype=int)
+    period = np.concatenate([np.arange(n), np.arange(n - 2, 0, -1)])
+    return np.resize(period, total)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="urban")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--checkpoints", type=int, nargs="+", default=[500, 1000, 1500, 2000])
+    ap.add_argument("--loop-frames", type=int, default=200, help="rendered frames, played back and forth")
     ap.add_argument("--set", nargs="*", default=[], help="config overrides KEY=VALUE (YAML values)")
     args = ap.parse_args()
     import yaml
 
     overrides = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)}
     cfg = from_flat(overrides, base=SginitConfig())
-    source = SyntheticSource(args.preset, frames=args.frames, seed=args.seed,
+    source = SyntheticSource(args.preset, frames=args.loop_frames, seed=args.seed,
                              size=(cfg.frontend.image_height, cfg.frontend.image_width))
+    images = [source[i].image for i in range(len(source))]
+    order = ping_pong(len(images), args.frames)
+    dt_ns = int(np.median(np.diff(source.stamps_ns))) if len(images) > 1 else 100_000_000
     vo = build_vo(cfg)
     checkpoints, engine_s = [], 0.0
     wanted = sorted(c for c in set(args.checkpoints) if 0 < c <= args.frames)
-    for n in range(args.frames):
-        frame = source[n]
+    for n, i in enumerate(order):
+        frame = Frame(images[i], n * dt_ns, source.K.copy(), n)
         t = time.perf_counter()
         vo.track(frame)
         engine_s += time.perf_counter() - t
@@ -56,12 +72,13 @@ def main() -> None:
                                 "engine_fps": round((n + 1) / engine_s, 2)})
             print(json.dumps(checkpoints[-1]), flush=True)
     traj = vo.finish()
-    err = trajectory_errors(source.gt_poses, traj.T_world_cam)
+    err = trajectory_errors(source.gt_poses[order], traj.T_world_cam)
     growth = None
     if len(checkpoints) >= 2:
         first, last = checkpoints[0], checkpoints[-1]
         growth = round((last["rss_mb"] - first["rss_mb"]) / (last["frames"] - first["frames"]) * 1000, 2)
-    print(json.dumps({"sequence": f"{args.preset}/{args.seed}", "frames": args.frames, "overrides": overrides,
+    print(json.dumps({"sequence": f"{args.preset}/{args.seed}", "loop_frames": len(images), "frames": args.frames,
+                      "overrides": overrides,
                       "checkpoints": checkpoints, "rss_growth_mb_per_1000_frames": growth,
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                       "lost": vo.lost_count, "ate_sim3": round(err["ate_sim3"], 3),

@@ -4,6 +4,7 @@
 vo_node:
   ros__parameters:
     device: cpu              # cpu | cuda | cuda:N
+    engine_threads: 0        # torch CPU threads of the engine; 0 = auto (1 in vo_node)
     replay_bag: ''           # a rosbag2 path: replay it instead of subscribing
     replay_rate: 0.0         # 0 = as fast as possible, every frame; 1.0 = real time
     record_out: ''           # a new MCAP bag to record the outputs to

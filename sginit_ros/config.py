@@ -92,6 +92,8 @@ class OutputConfig:
 @dataclass
 class SginitConfig:
     device: str = "cpu"  # cpu | cuda | cuda:N
+    engine_threads: int = 0  # torch CPU threads of the engine; 0 = auto: torch's default for batch runs, 1 in
+    # vo_node, where the executor and other processes share the CPU (2-core bench: 1.8x the frames/s)
     replay_bag: str = ""  # non-empty: the node replays this bag instead of subscribing
     replay_rate: float = 0.0  # 0 = as fast as possible, every frame; 1.0 = real time
     record_out: str = ""  # non-empty: write the outputs to this new MCAP bag
@@ -127,6 +129,8 @@ class SginitConfig:
             raise ConfigError(f"replay_rate must be >= 0, got {self.replay_rate}")
         if len(self.frames.base_from_camera) != 7:
             raise ConfigError("frames.base_from_camera needs 7 numbers: x y z qx qy qz qw")
+        if self.engine_threads < 0:
+            raise ConfigError(f"engine_threads must be >= 0 (0 = auto), got {self.engine_threads}")
         if self.input.queue_size < 1:
             raise ConfigError(f"input.queue_size must be >= 1, got {self.input.queue_size}")
         if not (self.device == "cpu" or self.device.startswith("cuda")):

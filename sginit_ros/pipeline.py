@@ -64,6 +64,17 @@ def load_priors(cfg: SginitConfig):
     return Priors.from_file(cfg.init.priors_path, cfg.device)
 
 
+def set_engine_threads(cfg: SginitConfig, auto: int) -> None:
+    """torch's CPU threads for the engine: cfg.engine_threads, or `auto` when that is 0
+    (0 here too: leave torch's default). The engine's tensors are small: where other
+    threads compete for the cores, torch's spinning worker threads cost more than they add."""
+    n = cfg.engine_threads or auto
+    if n > 0:
+        import torch
+
+        torch.set_num_threads(n)
+
+
 def build_vo(cfg: SginitConfig, priors=None):
     """The VisualOdometry a configuration describes (shared by `sginit run` and vo_node)."""
     from sginit_ros.frontend.initializers import DefaultInit, SGInit
@@ -170,6 +181,7 @@ def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, prog
         cfg = replace(cfg, init=replace(cfg.init, priors_path=str(out / "adapted_priors.pt")))
         vo = build_vo(cfg)
     (out / "config.yaml").write_text(dump_yaml(cfg))
+    set_engine_threads(cfg, auto=0)
     vo, traj, timing, statuses = run_vo(source, cfg, progress, vo)
     if adaptation:
         timing["adapt_seconds"] = adaptation["adapt_seconds"]

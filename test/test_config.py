@@ -47,6 +47,10 @@ def test_range_checks():
         cfg.from_flat({"replay_rate": -1.0})
     with pytest.raises(cfg.ConfigError, match="device"):
         cfg.from_flat({"device": "tpu"})
+    with pytest.raises(cfg.ConfigError, match="engine_threads"):
+        cfg.from_flat({"engine_threads": -1})
+    with pytest.raises(cfg.ConfigError, match="flow_recompute_window"):
+        cfg.from_flat({"frontend.flow_recompute_window": -2})
 
 
 def test_params_file_for_other_node_rejected(tmp_path):

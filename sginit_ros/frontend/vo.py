@@ -257,13 +257,20 @@ class VisualOdometry:
     def _new_session(self) -> None:
         """Start a new map anchored at the last pose (after loss or a camera change)."""
         for kid in self.active:
-            self.operator.forget(kid)
-            self.keyframes[kid].image = None
-            self.keyframes[kid].flow_from_prev = None
+            self._retire(kid)
         self.session += 1
         self.session_anchor[self.session] = self._last_pose.copy()
         self.active, self.edges = [], []
         self.initialized = False
+
+    def _retire(self, kid: int) -> None:
+        """Bounded memory: a keyframe leaving the window keeps its pose and a float32 copy of
+        its depth only (in the window they are views of the stacked BA tensors, whose whole
+        storage a view keeps alive: ~0.4 MB per retired keyframe before)."""
+        kf = self.keyframes[kid]
+        kf.image = kf.flow_from_prev = kf.disp_prior = kf.prior_disp = None
+        kf.G, kf.disp = kf.G.clone(), kf.disp.to(torch.float32, copy=True)
+        self.operator.forget(kid)
 
     def _optimize(self, rounds: int, fixed_ids: set[int]) -> float:
         """Rounds of (update operator -> dense BA) over the active window; returns the
@@ -364,10 +371,7 @@ class VisualOdometry:
                 other = ids[-1 - k]
                 self.edges += [(kf.id, other), (other, kf.id)]
         while len(self.active) > self.cfg.window_keyframes:
-            old = self.active.pop(0)
-            self.keyframes[old].image = None  # bounded memory: retired keyframes keep pose and depth only
-            self.keyframes[old].flow_from_prev = None
-            self.operator.forget(old)
+            self._retire(self.active.pop(0))
         self.edges = [(i, j) for i, j in self.edges if i in self.active and j in self.active]
         # The two oldest poses stay fixed: they set the gauge and carry the scale forward.
         share = self._optimize(self.cfg.update_iterations, fixed_ids=set(self.active[:2]))

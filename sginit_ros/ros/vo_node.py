@@ -79,7 +79,7 @@ def _make_node_class():
 
     from sginit_ros.data.frame import DataError, Frame
     from sginit_ros.data.ros_types import stamp_to_ns
-    from sginit_ros.pipeline import build_vo
+    from sginit_ros.pipeline import build_vo, set_engine_threads
     from sginit_ros.ros.convert import camera_info_to_K, image_from_msg
     from sginit_ros.ros.outputs import OutputPublisher
     from sginit_ros.ros.params import declare_config
@@ -89,6 +89,7 @@ def _make_node_class():
         def __init__(self, **kwargs):
             super().__init__("vo_node", **kwargs)
             self.cfg: SginitConfig = declare_config(self)
+            set_engine_threads(self.cfg, auto=1)
             from sginit_ros.pipeline import PRIOR_MODES, load_priors
 
             needs_priors = self.cfg.init.mode in PRIOR_MODES or self.cfg.init.mode == "posenet_only"

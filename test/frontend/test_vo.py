@@ -74,3 +74,17 @@ def test_intrinsics_change_starts_a_new_session(urban):
     r = vo.track(Frame(f.image, f.stamp_ns, K, f.index))
     assert any("intrinsics changed" in n for n in r.notes)
     assert np.isfinite(vo.finish().T_world_cam).all()
+
+
+def test_retired_keyframes_keep_compact_copies(urban):
+    """A retired keyframe must not keep the window's stacked BA tensors alive (memory growth
+    on long runs): its pose and depth own just their own storage, and its image is gone."""
+    vo = VisualOdometry(FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, window_keyframes=8))
+    for f in urban:
+        vo.track(f)
+    retired = [kf for kid, kf in vo.keyframes.items() if kid not in vo.active]
+    assert retired, "the drive should retire keyframes from an 8-keyframe window"
+    for kf in retired:
+        assert kf.image is None
+        for t in (kf.G, kf.disp):
+            assert t.untyped_storage().nbytes() == t.numel() * t.element_size()
