@@ -39,6 +39,9 @@ vo_node:
       photo_sigma: 12.0      # photometric error scale (grey levels)
       flow_recompute_px: 0.25  # recompute an edge's flow when its induced flow moved this much (BA px)
       flow_recompute_window: 2  # only edges touching the newest 2 keyframes are recomputed (0 = all)
+      final_global_ba: false  # sginit run: one BA over the last session's keyframes and edges at the end
+      global_ba_keyframes: 200  # newest keyframes in that BA
+      global_ba_iterations: 8
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)

@@ -61,6 +61,10 @@ class FrontendConfig:
     flow_recompute_px: float = 0.25  # an edge's flow is recomputed when its induced flow moved this much (BA px)
     flow_recompute_window: int = 2  # only edges touching the newest this many keyframes are recomputed (0 = all):
     # older edges keep their flow (16 drives: 1.2-1.4x the frames/s, ATE† within run-to-run noise; docs/RESULTS.md)
+    final_global_ba: bool = False  # `sginit run`: one BA over the last session's keyframes (up to
+    # global_ba_keyframes, newest) and every edge's last flow before the trajectory is written
+    global_ba_keyframes: int = 200  # the dense pose system is 6 x this wide
+    global_ba_iterations: int = 8
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
@@ -119,6 +123,9 @@ class SginitConfig:
                 raise ConfigError(f"frontend.{name} must be ultrafast, fast or medium, got {getattr(fe, name)!r}")
         if not fe.depth_prior_weight >= 0:  # also rejects NaN
             raise ConfigError(f"frontend.depth_prior_weight must be >= 0, got {fe.depth_prior_weight}")
+        for name in ("global_ba_keyframes", "global_ba_iterations"):
+            if getattr(fe, name) < 2:
+                raise ConfigError(f"frontend.{name} must be >= 2, got {getattr(fe, name)}")
         if fe.flow_recompute_window < 0:
             raise ConfigError(f"frontend.flow_recompute_window must be >= 0, got {fe.flow_recompute_window}")
         if fe.window_keyframes < fe.warmup_keyframes:

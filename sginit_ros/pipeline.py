@@ -107,6 +107,7 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None):
         if progress:
             progress(frame.index)
     t = time.perf_counter()
+    vo.refine_globally()  # a no-op unless frontend.final_global_ba
     trajectory = vo.finish()
     finish_ms = 1000 * (time.perf_counter() - t)
     timing = {

@@ -42,6 +42,11 @@ class DefaultInit:
         which continues the last step just as constant velocity would)."""
         return self.constant_velocity
 
+    # A new edge's first DIS starts from the chained motion-filter flow: a constant-velocity
+    # pose is too rough to start it from the flow it induces (default_cv with that start:
+    # fast 11.4% of path, 2 failures in 2 runs; docs/RESULTS.md).
+    induces_edge_flow = False
+
     def keyframe(self, image, history, shape, initialized) -> KeyframeInit:
         if not history:
             return KeyframeInit(torch.eye(4, dtype=torch.float64), torch.ones(shape, dtype=torch.float64))
@@ -102,6 +107,11 @@ class SGInit:
 
     @property
     def provides_pose(self) -> bool:
+        return self.use_pose
+
+    @property
+    def induces_edge_flow(self) -> bool:
+        """A new edge's first DIS starts from the flow PoseNet's pose and the depth induce (paper III-B)."""
         return self.use_pose
 
     def observe(self, image: np.ndarray) -> None:

@@ -110,6 +110,7 @@ class VisualOdometry:
         self._last_pose = np.eye(4)
         self._mf_flow, self._mf_count = None, 0
         self._just_lost = False
+        self._edge_flow: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # for the global BA
         if hasattr(self.initializer, "reset"):
             self.initializer.reset()
 
@@ -198,6 +199,37 @@ class VisualOdometry:
                           np.array([r.is_keyframe for r in self.records], dtype=bool),
                           np.array([r.index for r in self.records], dtype=np.int64))
 
+    def refine_globally(self):
+        """One BA over the current session's newest keyframes (frontend.global_ba_keyframes)
+        and the last flow targets of every edge among them, the two oldest fixed (gauge and
+        scale), as DROID's final global BA. Needs frontend.final_global_ba (edges keep their
+        flow then); returns the BAReport, or None when there is nothing to refine."""
+        if not self.cfg.final_global_ba or not self.initialized:
+            return None
+        ids = sorted(k for k, kf in self.keyframes.items() if kf.session == self.session)
+        ids = ids[-self.cfg.global_ba_keyframes:]
+        pos = {k: n for n, k in enumerate(ids)}
+        edges = [e for e in self._edge_flow if e[0] in pos and e[1] in pos]
+        if len(ids) < 3 or not edges:
+            return None
+        G = torch.stack([self.keyframes[k].G for k in ids]).double()
+        disp = torch.stack([self.keyframes[k].disp for k in ids]).double()
+        targets = torch.from_numpy(np.stack([self._edge_flow[e][0] for e in edges])).double()
+        weights = torch.from_numpy(np.stack([self._edge_flow[e][1] for e in edges])).double()
+        fixed = torch.zeros(len(ids), dtype=torch.bool)
+        fixed[:2] = True
+        # DROID's backend damping (lm 1e-5, ep 1e-2): the window's ep 0.1 crawls along the weak
+        # scale-drift direction of a long graph (kitti_seq_a: cost flat, ATE still falling)
+        params = BAParams(iterations=self.cfg.global_ba_iterations, lm=1e-5, ep=1e-2, prior_weight=0.0,
+                          huber_px=self.cfg.huber_px)
+        G, disp, report = dense_ba(G, disp, self.K_ba, torch.tensor([pos[i] for i, _ in edges]),
+                                   torch.tensor([pos[j] for _, j in edges]), targets, weights, fixed, params)
+        for n, k in enumerate(ids):
+            kf = self.keyframes[k]
+            kf.G = G[n].clone()
+            kf.disp = disp[n].to(kf.disp.dtype, copy=True)
+        return report
+
     def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]:
         """(stamp_ns, current refined T_world_cam) of the newest `last` keyframes, oldest first."""
         kfs = sorted(self.keyframes.values(), key=lambda k: k.id)
@@ -271,6 +303,10 @@ class VisualOdometry:
         kf.image = kf.flow_from_prev = kf.disp_prior = kf.prior_disp = None
         kf.G, kf.disp = kf.G.clone(), kf.disp.to(torch.float32, copy=True)
         self.operator.forget(kid)
+        if self._edge_flow:  # the global BA's edges: only those it can still reach
+            oldest = self._next_id - self.cfg.global_ba_keyframes
+            for e in [e for e in self._edge_flow if max(e) < oldest]:
+                del self._edge_flow[e]
 
     def _optimize(self, rounds: int, fixed_ids: set[int]) -> float:
         """Rounds of (update operator -> dense BA) over the active window; returns the
@@ -292,11 +328,13 @@ class VisualOdometry:
         valid_share = 0.0
         # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
         # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
-        hint = None if getattr(self.initializer, "provides_pose", False) else self._chain_flow
+        hint = None if getattr(self.initializer, "induces_edge_flow", False) else self._chain_flow
         for _ in range(rounds):
             proj = project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid)
             induced = (proj.coords - grid).numpy().astype(np.float32)
             targets, weights = self.operator.targets(images, edges, induced, hint)
+            if self.cfg.final_global_ba:  # each edge's latest flow, kept for refine_globally()
+                self._edge_flow.update((e, (targets[n].copy(), weights[n].copy())) for n, e in enumerate(edges))
             tw = torch.from_numpy(weights).double()
             G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed,
                                   self.ba_params, prior)

@@ -159,3 +159,18 @@ def test_two_view_rotation_keeps_posenet_translation_and_replaces_its_rotation(p
     T_10 = k1.G @ torch.linalg.inv(k0.G)  # what the keyframe started from (before any BA)
     assert torch.allclose(T_10[:3, 3], torch.linalg.inv(T_01)[:3, 3], atol=1e-9)
     assert not torch.allclose(T_10[:3, :3], torch.linalg.inv(T_01)[:3, :3], atol=1e-4)
+
+
+@pytest.mark.parametrize("mode, uses_chain", [("default_cv", True), ("sginit", False)])
+def test_new_edges_start_from_the_chained_flow_unless_posenet_gave_the_pose(priors, mode, uses_chain):
+    """Only a PoseNet pose is good enough to start a new edge's DIS from the flow it induces;
+    default_cv's constant-velocity pose is not (it keeps the chained motion-filter flow)."""
+    src = SyntheticSource("urban", frames=10, seed=7, size=(96, 320))
+    vo = build_vo(_cfg(mode), priors if mode == "sginit" else None)
+    asked = []
+    chain = vo._chain_flow
+    vo._chain_flow = lambda i, j: asked.append((i, j)) or chain(i, j)
+    for f in src:
+        vo.track(f)
+    assert vo.initialized
+    assert bool(asked) == uses_chain

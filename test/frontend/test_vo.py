@@ -1,6 +1,7 @@
 """The VO facade on rendered drives and on awkward input."""
 import numpy as np
 import pytest
+import torch
 
 from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame
@@ -88,3 +89,24 @@ def test_retired_keyframes_keep_compact_copies(urban):
         assert kf.image is None
         for t in (kf.G, kf.disp):
             assert t.untyped_storage().nbytes() == t.numel() * t.element_size()
+
+
+def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge(urban):
+    cfg = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, final_global_ba=True)
+    vo = VisualOdometry(cfg)
+    for f in urban:
+        vo.track(f)
+    ids = sorted(vo.keyframes)
+    gauge = [vo.keyframes[k].G.clone() for k in ids[:2]]
+    before = vo.finish().T_world_cam
+    report = vo.refine_globally()
+    assert report is not None and report.iterations > 0
+    assert report.cost_after < report.cost_before  # the window's estimate is not the global optimum
+    after = vo.finish().T_world_cam
+    assert np.isfinite(after).all() and not np.allclose(after, before)
+    for k, G in zip(ids[:2], gauge):
+        assert torch.equal(vo.keyframes[k].G, G)  # the two oldest poses hold gauge and scale
+    plain = VisualOdometry(SMALL)
+    for f in list(urban)[:12]:
+        plain.track(f)
+    assert plain.refine_globally() is None and not plain._edge_flow  # off by default: nothing kept
