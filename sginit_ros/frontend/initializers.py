@@ -42,9 +42,8 @@ class DefaultInit:
         which continues the last step just as constant velocity would)."""
         return self.constant_velocity
 
-    # A new edge's first DIS starts from the chained motion-filter flow: a constant-velocity
-    # pose is too rough to start it from the flow it induces (default_cv with that start:
-    # fast 11.4% of path, 2 failures in 2 runs; docs/RESULTS.md).
+    # A new edge's first DIS starts from the chained motion-filter flow, not from the flow a
+    # constant-velocity pose induces (only a PoseNet pose is trusted for that).
     induces_edge_flow = False
 
     def keyframe(self, image, history, shape, initialized) -> KeyframeInit:

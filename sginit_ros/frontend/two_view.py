@@ -26,10 +26,13 @@ def relative_pose_from_flow(xy: np.ndarray, photo: np.ndarray, inside: np.ndarra
     src, dst = src[ok].astype(np.float64), dst[ok].astype(np.float64)
     if len(src) < min_inliers or np.median(np.linalg.norm(dst - src, axis=1)) < min_parallax:
         return None
-    E, mask = cv2.findEssentialMat(src, dst, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)
-    if E is None or E.shape != (3, 3):
+    try:
+        E, mask = cv2.findEssentialMat(src, dst, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)
+        if E is None or E.shape != (3, 3):
+            return None
+        inliers, R, t, _ = cv2.recoverPose(E, src, dst, K, mask=mask)
+    except cv2.error:  # a degenerate sample can fail OpenCV's polynomial solver (seen on fast seed 2)
         return None
-    inliers, R, t, _ = cv2.recoverPose(E, src, dst, K, mask=mask)
     if inliers < min_inliers:
         return None
     T = np.eye(4)
