@@ -63,7 +63,8 @@ def test_images_wait_for_camera_info_and_malformed_are_counted(ros_context, venv
         empty.height, empty.width, empty.step, empty.data = 0, 0, 0, b""  # zero size
         bad = iter([wrong_encoding, short, empty] * 100)
         timer = node.create_timer(0.1, lambda: img_pub.publish(next(bad)))
-        assert spin_until(node, lambda: latest["v"].get("malformed", 0) >= 6, 30.0)
+        # best-effort (SensorData) delivery may lose a few: wait for each kind several times over
+        assert spin_until(node, lambda: latest["v"].get("malformed", 0) >= 15, 40.0)
         assert proc.poll() is None, "vo_node died on malformed input"
         node.destroy_timer(timer)
         node.destroy_timer(info_timer)
@@ -73,5 +74,6 @@ def test_images_wait_for_camera_info_and_malformed_are_counted(ros_context, venv
         out, _ = proc.communicate(timeout=20)
     assert "no camera_info yet on /t/camera_info" in out
     assert "skipping malformed image" in out
-    for reason in ("yuv422_weird", "data", "size"):
-        assert reason in out, reason
+    warnings = [line for line in out.splitlines() if "skipping malformed image" in line]
+    for reason in ("yuv422_weird", "image data has", "zero size"):
+        assert any(reason in line for line in warnings), (reason, warnings[-6:])
