@@ -60,7 +60,7 @@ class FrontendConfig:
     photo_sigma: float = 12.0  # photometric error scale, grey levels
     flow_recompute_px: float = 0.25  # an edge's flow is recomputed when its induced flow moved this much (BA px)
     flow_recompute_window: int = 2  # only edges touching the newest this many keyframes are recomputed (0 = all):
-    # older edges keep their flow (16 drives: 1.2-1.4x the frames/s, ATE† within run-to-run noise; docs/RESULTS.md)
+    # older edges keep their flow (16 drives: 1.2-1.5x the frames/s, ATE† within run-to-run noise; docs/RESULTS.md)
     final_global_ba: bool = False  # `sginit run`: one BA over the last session's keyframes (up to
     # global_ba_keyframes, newest) and every edge's last flow before the trajectory is written
     global_ba_keyframes: int = 200  # the dense pose system is 6 x this wide
