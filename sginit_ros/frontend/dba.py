@@ -163,10 +163,10 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     Hii = -(Hij @ Ad)
     gi = -(AdT @ gj[..., None])[..., 0]
 
-    H, g = _assemble_pose_system(Hii, Hjj, Hij, gi, gj, var[ii], var[jj], M)
+    H_blocks, g = _assemble_pose_system(Hii, Hjj, Hij, gi, gj, var[ii], var[jj], M)
 
     if params.motion_only:
-        dxi = _solve(H, g, lm, params.ep)
+        dxi = _solve(_dense(H_blocks, M), g, lm, params.ep)
         return (dxi, None) if dxi is not None else None
 
     # Depth (block-diagonal) terms and pose-depth coupling.
@@ -189,11 +189,9 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     # Schur complement S = H - sum_k B_k^T C_k^-1 B_k over the slot pairs sharing a depth map.
     p, q = (slot_k[:, None] == slot_k[None, :]).nonzero(as_tuple=True)
     CB = B * Cinv[slot_k][..., None]
-    S = H.reshape(M, 6, M, 6).permute(0, 2, 1, 3).reshape(M * M, 6, 6).clone()
-    S.index_add_(0, slot_var[p] * M + slot_var[q], -torch.bmm(CB[p].transpose(1, 2), B[q]))
-    S = S.reshape(M, M, 6, 6).permute(0, 2, 1, 3).reshape(6 * M, 6 * M)
+    S = H_blocks.index_add_(0, slot_var[p] * M + slot_var[q], -torch.bmm(CB[p].transpose(1, 2), B[q]))
     rhs = g.reshape(M, 6).index_add(0, slot_var, -torch.einsum("snd,sn->sd", B, (Cinv * bz)[slot_k]))
-    dxi = _solve(S, rhs.reshape(6 * M), lm, params.ep)
+    dxi = _solve(_dense(S, M), rhs.reshape(6 * M), lm, params.ep)
     if dxi is None:
         return None
     x = dxi.reshape(M, 6)
@@ -202,8 +200,9 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
 
 
 def _assemble_pose_system(Hii, Hjj, Hij, gi, gj, vi, vj, M):
-    """Sum the per-edge 6x6 blocks into the (6M, 6M) pose system and (6M,) gradient;
-    vi, vj: each edge's free-pose index (-1 for a fixed pose)."""
+    """Sum the per-edge 6x6 blocks into the pose system, as (M*M, 6, 6) blocks with block
+    (a, b) at a*M + b, and the (6M,) gradient; vi, vj: each edge's free-pose index (-1 for
+    a fixed pose)."""
     dt = Hii.dtype
     a_ok, b_ok = vi >= 0, vj >= 0
     both = a_ok & b_ok
@@ -211,7 +210,12 @@ def _assemble_pose_system(Hii, Hjj, Hij, gi, gj, vi, vj, M):
     blocks = torch.cat([Hii[a_ok], Hjj[b_ok], Hij[both], Hij[both].transpose(1, 2)])
     H = torch.zeros(M * M, 6, 6, dtype=dt).index_add_(0, keys, blocks)
     g = torch.zeros(M, 6, dtype=dt).index_add_(0, torch.cat([vi[a_ok], vj[b_ok]]), torch.cat([gi[a_ok], gj[b_ok]]))
-    return H.reshape(M, M, 6, 6).permute(0, 2, 1, 3).reshape(6 * M, 6 * M), g.reshape(6 * M)
+    return H, g.reshape(6 * M)
+
+
+def _dense(blocks: torch.Tensor, M: int) -> torch.Tensor:
+    """(M*M, 6, 6) blocks -> the (6M, 6M) matrix."""
+    return blocks.reshape(M, M, 6, 6).permute(0, 2, 1, 3).reshape(6 * M, 6 * M)
 
 
 def _coupling_slots(Ei, Ej, ii, vi, vj, M):
