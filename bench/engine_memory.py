@@ -18,18 +18,13 @@ import time
 
 import numpy as np
 
+from ros_latency import rss_mb  # this folder's scripts: current RSS from /proc
+
 from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.pipeline import build_vo
-
-
-def rss_mb() -> float:
-    """Current resident set size (not the peak) from /proc."""
-    with open("/proc/self/statm") as f:
-        pages = int(f.read().split()[1])
-    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
 def ping_pong(n: int, total: int) -> np.ndarray:
@@ -68,7 +63,7 @@ def main() -> None:
         engine_s += time.perf_counter() - t
         if wanted and n + 1 == wanted[0]:
             wanted.pop(0)
-            checkpoints.append({"frames": n + 1, "rss_mb": round(rss_mb(), 1), "keyframes": vo.keyframe_count,
+            checkpoints.append({"frames": n + 1, "rss_mb": round(rss_mb(os.getpid()), 1), "keyframes": vo.keyframe_count,
                                 "engine_fps": round((n + 1) / engine_s, 2)})
             print(json.dumps(checkpoints[-1]), flush=True)
     traj = vo.finish()
