@@ -6,10 +6,14 @@ viewer; vo_node runs in its own process. Latency is the viewer's receive time
 minus the image stamp (both wall clock, one machine). Rates: the nominal one
 (10 Hz, KITTI) and an overload (2x). Memory: vo_node's RSS sampled through the
 run, reported at 500 frames and at the end (2000 by default), so "flat" can be
-judged. Targets (issue 6) at 192x640: median <= 150 ms at 10 Hz, no drops at
-10 Hz, bounded memory.
+judged. Without looping (--frames <= --drive-frames) it also scores the Odometry
+stream itself (the poses as published, before any later refinement) against
+ground truth: ATE-dagger in % of path. Targets (issue 6) at 192x640: median
+<= 150 ms at 10 Hz, no drops at 10 Hz, bounded memory.
+SGINIT_BENCH_NODE_LOG=PREFIX keeps vo_node's log per rate.
 
   .venv/bin/python bench/ros_latency.py --frames 2000 --rates 10 20
+  .venv/bin/python bench/ros_latency.py --frames 300 --drive-frames 300 --param background_mapping:=false
 """
 import argparse
 import json
@@ -30,7 +34,13 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def run_rate(frames, K, rate: float, n_frames: int, size: str, domain: str) -> dict:
+def _node_log(rate: float):
+    """vo_node's log: SGINIT_BENCH_NODE_LOG=PREFIX keeps it as PREFIX_<rate>hz.log."""
+    prefix = os.environ.get("SGINIT_BENCH_NODE_LOG")
+    return open(f"{prefix}_{rate:g}hz.log" if prefix else os.devnull, "w")
+
+
+def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, params: list[str]) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
@@ -41,18 +51,21 @@ def run_rate(frames, K, rate: float, n_frames: int, size: str, domain: str) -> d
     env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     vo = subprocess.Popen([str(Path(sys.executable).parent / "vo_node"), "--ros-args",
                            "-p", f"frontend.image_height:={h}", "-p", f"frontend.image_width:={w}",
-                           "-p", "output.trajectory_dir:=" + tempfile.mkdtemp(prefix="sginit_bench_")],
-                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                           "-p", "output.trajectory_dir:=" + tempfile.mkdtemp(prefix="sginit_bench_")]
+                          + [a for p in params for a in ("-p", p)],
+                          env=env, stdout=subprocess.DEVNULL, stderr=_node_log(rate))
     os.environ.update(ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     rclpy.init()
     node = rclpy.create_node("sginit_bench_camera")
     img_pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
     info_pub = node.create_publisher(CameraInfo, "/camera/camera_info", 10)
-    latencies, diag = [], {}
+    latencies, diag, poses, sent = [], {}, [], {}
 
     def on_odom(msg):
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         latencies.append(1000 * (time.time() - stamp))
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        poses.append((sent.get((msg.header.stamp.sec, msg.header.stamp.nanosec)), [p.x, p.y, p.z, q.x, q.y, q.z, q.w]))
 
     def on_diag(arr):
         for st in arr.status:
@@ -74,6 +87,7 @@ def run_rate(frames, K, rate: float, n_frames: int, size: str, domain: str) -> d
         now = time.time()
         img = Image(height=info.height, width=info.width, encoding="rgb8", is_bigendian=0, step=info.width * 3)
         img.header.stamp.sec, img.header.stamp.nanosec = int(now), int((now % 1) * 1e9)
+        sent[(img.header.stamp.sec, img.header.stamp.nanosec)] = k
         img.header.frame_id = "camera"
         info.header = img.header
         info_pub.publish(info)
@@ -93,11 +107,21 @@ def run_rate(frames, K, rate: float, n_frames: int, size: str, domain: str) -> d
     node.destroy_node()
     rclpy.shutdown()
     lat = np.array(latencies) if latencies else np.array([np.nan])
+    live_ate = None
+    if n_frames <= len(frames) and len(poses) > 10:  # (a looped drive has no single ground truth)
+        from sginit_ros.data.trajectory_io import tum_rows_to_matrices
+        from sginit_ros.eval.trajectory_metrics import trajectory_errors
+
+        known = [(k, row) for k, row in poses if k is not None]
+        err = trajectory_errors(gt[[k for k, _ in known]], tum_rows_to_matrices(np.array([row for _, row in known])))
+        live_ate = round(100 * err["ate_sim3"] / err["path_length_m"], 3)
     return {"rate_hz": rate, "frames_sent": n_frames, "odometry_received": len(latencies),
             "drops": int(diag.get("queue_drops", -1)), "processed_fps": float(diag.get("fps", "nan")),
             "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1), "vo_node_rss_mb": rss,
-            "keyframes": int(diag.get("keyframes", -1))}
+            "odometry_ate_sim3_pct_of_path": live_ate,
+            "keyframes": int(diag.get("keyframes", -1)), "tracker_resets": int(diag.get("worker_resets", -1)),
+            "engine_errors": int(diag.get("worker_engine_errors", -1)), "vo_node_exit": vo.returncode}
 
 
 def main() -> None:
@@ -107,14 +131,16 @@ def main() -> None:
     ap.add_argument("--size", default="192x640")
     ap.add_argument("--drive-frames", type=int, default=200, help="rendered frames, looped")
     ap.add_argument("--domain", default="91")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="extra vo_node parameter, e.g. background_mapping:=false (repeatable)")
     args = ap.parse_args()
     from sginit_ros.data.synthetic import SyntheticSource
 
     h, w = (int(v) for v in args.size.split("x"))
     src = SyntheticSource("urban", frames=args.drive_frames, seed=2, size=(h, w))
     frames = [src[i].image for i in range(len(src))]
-    result = {"size": args.size, "runs": [run_rate(frames, src.K, r, args.frames, args.size, args.domain)
-                                          for r in args.rates]}
+    result = {"size": args.size, "params": args.param,
+              "runs": [run_rate(frames, src.gt_poses, src.K, r, args.frames, args.size, args.domain, args.param) for r in args.rates]}
     print(json.dumps(result, indent=2))
 
 

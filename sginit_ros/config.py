@@ -65,6 +65,8 @@ class FrontendConfig:
     # global_ba_keyframes, newest) and every edge's last flow before the trajectory is written
     global_ba_keyframes: int = 200  # the dense pose system is 6 x this wide
     global_ba_iterations: int = 8
+    keyframe_removal_px: float = 0.0  # > 0: after a window round the third-newest keyframe is removed when its
+    # neighbours are closer than twice this (DROID's distance, BA-grid px; DROID: 4.0); 0 = never
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
@@ -98,6 +100,8 @@ class SginitConfig:
     device: str = "cpu"  # cpu | cuda | cuda:N
     engine_threads: int = 0  # torch CPU threads of the engine; 0 = auto: torch's default for batch runs, 1 in
     # vo_node, where the executor and other processes share the CPU (2-core bench: 1.8x the frames/s)
+    background_mapping: bool = True  # live vo_node: the window optimisation runs on its own thread and each
+    # frame's Odometry goes out before it (replay at rate 0 always optimises in line, for determinism)
     replay_bag: str = ""  # non-empty: the node replays this bag instead of subscribing
     replay_rate: float = 0.0  # 0 = as fast as possible, every frame; 1.0 = real time
     record_out: str = ""  # non-empty: write the outputs to this new MCAP bag
@@ -121,8 +125,9 @@ class SginitConfig:
         for name in ("flow_preset", "motion_filter_preset"):
             if getattr(fe, name) not in ("ultrafast", "fast", "medium"):
                 raise ConfigError(f"frontend.{name} must be ultrafast, fast or medium, got {getattr(fe, name)!r}")
-        if not fe.depth_prior_weight >= 0:  # also rejects NaN
-            raise ConfigError(f"frontend.depth_prior_weight must be >= 0, got {fe.depth_prior_weight}")
+        for name in ("depth_prior_weight", "keyframe_removal_px"):
+            if not getattr(fe, name) >= 0:  # also rejects NaN
+                raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
         for name in ("global_ba_keyframes", "global_ba_iterations"):
             if getattr(fe, name) < 2:
                 raise ConfigError(f"frontend.{name} must be >= 2, got {getattr(fe, name)}")

@@ -5,9 +5,16 @@ Inside: motion filter -> keyframe? -> warm-up initialisation or a sliding-window
 round of (update operator -> dense BA). Non-keyframes get a motion-only pose
 relative to their keyframe, and are interpolated between the refined keyframes
 in the final trajectory. No ROS imports.
+
+With background_mapping=True, track() stops after the motion filter (the
+"frontend" half: a pose for the frame, new keyframes queued) and map_pending(),
+called from another thread, runs the window optimisation over everything queued
+(DROID's frontend/backend split): a live caller's latency no longer includes the
+BA, and a mapper that falls behind optimises several new keyframes in one round.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -23,8 +30,8 @@ from sginit_ros.frontend.dis_operator import (DisFlowOperator, DisParams, compos
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.two_view import relative_pose_from_flow
 from sginit_ros.geometry.camera import scale_intrinsics
-from sginit_ros.geometry.lie import se3_interpolate, se3_inv
-from sginit_ros.geometry.projective import pixel_grid, project_edges
+from sginit_ros.geometry.lie import se3_interpolate, se3_inv, se3_orthonormalize
+from sginit_ros.geometry.projective import frame_distance, pixel_grid, project_edges
 
 
 class Status(str, Enum):
@@ -76,10 +83,28 @@ class _FrameRecord:
     T_kf_cam: np.ndarray  # pose relative to the reference keyframe (identity for keyframes)
 
 
+@dataclass
+class _MappingJob:
+    """A snapshot of the window for one mapping run (taken under the state lock)."""
+    warmup: bool
+    generation: int
+    ids: list[int]
+    edges: list[tuple[int, int]]
+    rounds: int
+    fixed: torch.Tensor
+    G: torch.Tensor
+    disp: torch.Tensor
+    images: dict
+    prior: torch.Tensor | None
+
+
 class VisualOdometry:
     def __init__(self, cfg: FrontendConfig | None = None, initializer: Initializer | None = None,
-                 operator=None):
+                 operator=None, background_mapping: bool = False):
         self.cfg = cfg or FrontendConfig()
+        self.background_mapping = background_mapping
+        self._lock = threading.RLock()  # the map state, between track() and map_pending()
+        self._map_lock = threading.Lock()  # one mapping run at a time
         self.initializer = initializer or DefaultInit()
         self.size = (self.cfg.image_height, self.cfg.image_width)
         self.s = self.cfg.ba_downsample
@@ -107,14 +132,49 @@ class VisualOdometry:
         self.K_ba = None
         self._next_id = 0
         self.lost_count = 0
+        self.removed_keyframes = 0
         self._last_pose = np.eye(4)
         self._mf_flow, self._mf_count = None, 0
         self._just_lost = False
         self._edge_flow: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # for the global BA
+        self._pending: list[int] = []  # keyframes the mapper has not optimised yet
+        self._generation = 0  # bumped by every new session: a mapping run of an older one is void
         if hasattr(self.initializer, "reset"):
             self.initializer.reset()
 
     def track(self, frame: Frame) -> TrackResult:
+        """The frame's pose. A new keyframe is optimised before returning unless
+        background_mapping is set (then map_pending() does it)."""
+        with self._lock:
+            result, kf = self._track_frame(frame)
+        if kf is None or self.background_mapping:
+            return result
+        self.map_pending()
+        with self._lock:
+            return self._result(frame, kf, result.notes)
+
+    @property
+    def has_pending(self) -> bool:
+        """Whether map_pending() has work (new keyframes, or a complete warm-up)."""
+        return bool(self._pending) and (self.initialized or len(self.active) >= self.cfg.warmup_keyframes)
+
+    def map_pending(self) -> bool:
+        """Optimise what track() queued: the warm-up once it is complete, else one window
+        round over all new keyframes. Safe to call from another thread; returns whether
+        an optimisation ran."""
+        with self._map_lock:
+            with self._lock:
+                job = self._plan_mapping()
+            if job is None:
+                return False
+            G, disp, share, flows = self._optimize(job)
+            with self._lock:
+                self._apply_mapping(job, G, disp, share, flows)
+            return True
+
+    def _track_frame(self, frame: Frame) -> tuple[TrackResult, Keyframe | None]:
+        """The frontend half of track(): motion filter, keyframe decision, the frame's
+        pose; returns the result and the new keyframe (None for a non-keyframe)."""
         frame = resize_frame(frame, self.size)
         K = frame.K
         notes: list[str] = []
@@ -132,7 +192,7 @@ class VisualOdometry:
 
         if not self.active:
             kf = self._add_keyframe(frame, image)
-            return self._result(frame, kf, notes)
+            return self._result(frame, kf, notes), kf
         last = self.keyframes[self.active[-1]]
         # DIS from zero saturates at large motion (lessons): start from the flow to the
         # previous frame, extrapolated at constant velocity, so the motion filter keeps up.
@@ -159,22 +219,49 @@ class VisualOdometry:
         # at least every max_keyframe_gap frames (a static one never does).
         overdue = (self._mf_count >= self.cfg.max_keyframe_gap
                    and motion > 0.25 * self.cfg.motion_threshold)
-        if motion < self.cfg.motion_threshold and not lost_flow and not overdue:
-            T_kf_cam = self._motion_only(last, *check) if self.initialized else np.eye(4)
+        is_keyframe = motion >= self.cfg.motion_threshold or lost_flow or overdue
+        if not is_keyframe:
+            T_kf_cam = self._frame_pose(last, image, flow, check)
             self.records.append(_FrameRecord(frame.index, frame.stamp_ns, last.id, False, T_kf_cam))
             pose = self._world_pose(last) @ T_kf_cam
             self._last_pose = pose
-            status = Status.TRACKING if self.initialized else Status.INITIALIZING
-            return TrackResult(frame.index, frame.stamp_ns, pose, False, status, notes=notes)
+            return TrackResult(frame.index, frame.stamp_ns, pose, False, self._status(notes), notes=notes), None
+        # (with background mapping the new keyframe is not optimised before its pose is
+        # published: that pose comes from the motion filter, like a non-keyframe's)
+        pose = self._world_pose(last) @ self._frame_pose(last, image, flow, check) if self.background_mapping \
+            else None
         kf = self._add_keyframe(frame, image, flow, check)
-        if not self.initialized and len(self.active) >= self.cfg.warmup_keyframes:
-            self._initialize()
-        elif self.initialized:
-            self._extend(kf)
-        return self._result(frame, kf, notes)
+        if pose is None:  # (track() optimises it and then builds the result)
+            return TrackResult(frame.index, frame.stamp_ns, self._world_pose(kf), True, Status.INITIALIZING,
+                               notes=notes), kf
+        self._last_pose = pose
+        return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes), kf.disp.numpy().astype(
+            np.float32), notes), kf
+
+    def _frame_pose(self, last: Keyframe, image, flow, check) -> np.ndarray:
+        """T_last_cam of a frame from the motion filter's flow against keyframe `last`. When
+        `last` still waits for the mapper, its depth is only an initial guess: the pose is
+        then taken against the newest optimised keyframe, through the chained flow."""
+        if not self.initialized:
+            return np.eye(4)
+        ref = last
+        if last.id in self._pending:
+            mapped = [k for k in self.active if k not in self._pending]
+            chain = self._chain_flow(mapped[-1], last.id) if mapped else None
+            if chain is not None:
+                ref = self.keyframes[mapped[-1]]
+                check = photometric_check(ref.image, image, compose_flows(chain, flow))
+        T_ref_cam = self._motion_only(ref, *check)
+        return T_ref_cam if ref is last else (last.G @ se3_inv(ref.G)).numpy() @ T_ref_cam
 
     def finish(self) -> Trajectory:
-        """Every frame's pose: keyframes refined, non-keyframes interpolated between them."""
+        """Every frame's pose: keyframes refined, non-keyframes interpolated between them
+        (what background mapping has not optimised yet is optimised first)."""
+        self.map_pending()
+        with self._lock:
+            return self._trajectory()
+
+    def _trajectory(self) -> Trajectory:
         # The next keyframe of every record, in one backward pass.
         next_kf: list[Keyframe | None] = [None] * len(self.records)
         upcoming = None
@@ -232,10 +319,22 @@ class VisualOdometry:
 
     def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]:
         """(stamp_ns, current refined T_world_cam) of the newest `last` keyframes, oldest first."""
-        kfs = sorted(self.keyframes.values(), key=lambda k: k.id)
-        if last is not None:
-            kfs = kfs[-last:] if last > 0 else []
-        return [(kf.stamp_ns, self._world_pose(kf)) for kf in kfs]
+        with self._lock:
+            kfs = list(self.keyframes.values())  # (ids ascend: insertion order)
+            if last is not None:
+                kfs = kfs[-last:] if last > 0 else []
+            return [(kf.stamp_ns, self._world_pose(kf)) for kf in kfs]
+
+    def newest_mapped_keyframe(self) -> tuple[int, np.ndarray] | None:
+        """(stamp_ns, BA-grid inverse depth) of the newest keyframe the mapper has optimised."""
+        with self._lock:
+            if not self.initialized:
+                return None
+            mapped = [k for k in self.active if k not in self._pending]
+            if not mapped:
+                return None
+            kf = self.keyframes[mapped[-1]]
+            return kf.stamp_ns, kf.disp.numpy().astype(np.float32)
 
     @property
     def keyframe_count(self) -> int:
@@ -252,16 +351,18 @@ class VisualOdometry:
     def _world_pose(self, kf: Keyframe) -> np.ndarray:
         return self.session_anchor[kf.session] @ se3_inv(kf.G).numpy()
 
+    def _status(self, notes: list[str]) -> Status:
+        if self._just_lost:  # (reported once, on the first result after the loss)
+            self._just_lost = False
+            notes.append("tracking lost: re-initialising a new map session at the last pose")
+            return Status.LOST
+        return Status.TRACKING if self.initialized else Status.INITIALIZING
+
     def _result(self, frame, kf: Keyframe, notes) -> TrackResult:
         pose = self._world_pose(kf)
         self._last_pose = pose
-        status = Status.TRACKING if self.initialized else Status.INITIALIZING
-        if self._just_lost:
-            status = Status.LOST
-            notes.append("tracking lost: re-initialising a new map session at the last pose")
-            self._just_lost = False
-        return TrackResult(frame.index, frame.stamp_ns, pose, True, status, kf.disp.numpy().astype(np.float32),
-                           notes)
+        return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes),
+                           kf.disp.numpy().astype(np.float32), notes)
 
     def _add_keyframe(self, frame: Frame, image: np.ndarray, flow_from_prev: np.ndarray | None = None,
                       check=None) -> Keyframe:
@@ -283,6 +384,7 @@ class VisualOdometry:
         self.keyframes[kf.id] = kf
         self.active.append(kf.id)
         self.records.append(_FrameRecord(frame.index, frame.stamp_ns, kf.id, True, np.eye(4)))
+        self._pending.append(kf.id)
         self._mf_flow, self._mf_count = None, 0  # the motion filter restarts from the new keyframe
         return kf
 
@@ -293,6 +395,8 @@ class VisualOdometry:
         self.session += 1
         self.session_anchor[self.session] = self._last_pose.copy()
         self.active, self.edges = [], []
+        self._pending = []
+        self._generation += 1
         self.initialized = False
 
     def _retire(self, kid: int) -> None:
@@ -308,43 +412,132 @@ class VisualOdometry:
             for e in [e for e in self._edge_flow if max(e) < oldest]:
                 del self._edge_flow[e]
 
-    def _optimize(self, rounds: int, fixed_ids: set[int]) -> float:
-        """Rounds of (update operator -> dense BA) over the active window; returns the
-        share of confident BA-grid pixels on the newest keyframe's edges."""
-        ids = self.active
+    def _plan_mapping(self) -> "_MappingJob | None":
+        """Under the state lock: the graph changes the pending keyframes bring (warm-up
+        graph, or their edges and the window's retirements) and a snapshot of the window."""
+        if not self.has_pending:
+            return None
+        pending, self._pending = self._pending, []
+        warmup = not self.initialized
+        if warmup:
+            r = self.cfg.init_edge_radius
+            ids = self.active
+            self.edges = [(a, b) for n, a in enumerate(ids) for m, b in enumerate(ids)
+                          if a != b and abs(n - m) <= r]
+        else:
+            for kid in pending:
+                if kid not in self.active:
+                    continue
+                p = self.active.index(kid)
+                for k in range(1, min(self.cfg.edge_radius, p) + 1):
+                    other = self.active[p - k]
+                    self.edges += [(kid, other), (other, kid)]
+            while len(self.active) > self.cfg.window_keyframes:
+                self._retire(self.active.pop(0))
+            self.edges = [(i, j) for i, j in self.edges if i in self.active and j in self.active]
+        ids = list(self.active)
         pos = {k: n for n, k in enumerate(ids)}
         edges = [(i, j) for i, j in self.edges if i in pos and j in pos]
+        # The two oldest poses stay fixed: they set the gauge and carry the scale forward
+        # (the warm-up fixes only the first).
+        fixed_ids = {ids[0]} if warmup else set(ids[:2])
+        return _MappingJob(
+            warmup=warmup, generation=self._generation, ids=ids, edges=edges,
+            rounds=self.cfg.init_iterations if warmup else self.cfg.update_iterations,
+            fixed=torch.tensor([k in fixed_ids for k in ids]),
+            G=torch.stack([self.keyframes[k].G for k in ids]), disp=torch.stack([self.keyframes[k].disp for k in ids]),
+            images={k: self.keyframes[k].image for k in ids}, prior=self._prior_stack(ids))
+
+    def _optimize(self, job: "_MappingJob"):
+        """Rounds of (update operator -> dense BA) over the job's window, outside the state
+        lock; returns poses, depths, the share of confident BA-grid pixels on the newest
+        keyframe's edges, and the edges' last flow targets (for the global BA)."""
+        ids, edges = job.ids, job.edges
+        G, disp = job.G, job.disp
         if not edges:
-            return 0.0
+            return G, disp, 0.0, None
+        pos = {k: n for n, k in enumerate(ids)}
         ii = torch.tensor([pos[i] for i, _ in edges])
         jj = torch.tensor([pos[j] for _, j in edges])
-        fixed = torch.tensor([k in fixed_ids for k in ids])
-        G = torch.stack([self.keyframes[k].G for k in ids])
-        disp = torch.stack([self.keyframes[k].disp for k in ids])
-        images = {k: self.keyframes[k].image for k in ids}
-        prior = self._prior_stack(ids)
         grid = pixel_grid(*self.grid_hw)
         newest = ids[-1]
         valid_share = 0.0
+        targets = weights = None
         # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
         # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
         hint = None if getattr(self.initializer, "induces_edge_flow", False) else self._chain_flow
-        for _ in range(rounds):
+        for _ in range(job.rounds):
             proj = project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid)
             induced = (proj.coords - grid).numpy().astype(np.float32)
-            targets, weights = self.operator.targets(images, edges, induced, hint)
-            if self.cfg.final_global_ba:  # each edge's latest flow, kept for refine_globally()
-                self._edge_flow.update((e, (targets[n].copy(), weights[n].copy())) for n, e in enumerate(edges))
+            targets, weights = self.operator.targets(job.images, edges, induced, hint)
             tw = torch.from_numpy(weights).double()
-            G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed,
-                                  self.ba_params, prior)
+            G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, job.fixed,
+                                  self.ba_params, job.prior)
             new_edges = [n for n, (i, j) in enumerate(edges) if newest in (i, j)]
             if new_edges:
                 valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
-        for n, k in enumerate(ids):
+        flows = None
+        if self.cfg.final_global_ba and targets is not None:  # each edge's latest flow, kept for refine_globally()
+            flows = {e: (targets[n].copy(), weights[n].copy()) for n, e in enumerate(edges)}
+        return G, disp, valid_share, flows
+
+    def _apply_mapping(self, job: "_MappingJob", G, disp, share: float, flows) -> None:
+        """Under the state lock: write the optimised window back. Keyframes the frontend
+        added meanwhile keep their pose relative to the newest optimised one."""
+        if job.generation != self._generation:  # a new session started meanwhile
+            return
+        newest = self.keyframes[job.ids[-1]]
+        correction = se3_inv(job.G[-1]) @ G[-1]
+        for n, k in enumerate(job.ids):
             self.keyframes[k].G = G[n]
             self.keyframes[k].disp = disp[n]
-        return valid_share
+        for k in self.active:
+            if k > newest.id:
+                self.keyframes[k].G = se3_orthonormalize(self.keyframes[k].G @ correction)
+        if flows:
+            self._edge_flow.update(flows)
+        if job.warmup:
+            self.initialized = True
+        elif share < self.cfg.min_valid_fraction:
+            self.lost_count += 1
+            self._just_lost = True
+            self._new_session()
+        else:
+            self._remove_redundant_keyframe()
+
+    def _remove_redundant_keyframe(self) -> None:
+        """DROID's test after a window round: when the keyframes either side of the
+        third-newest optimised one are closer than 2 x keyframe_removal_px, it adds no
+        baseline; it leaves the graph (its neighbours get an edge instead) and its frame is
+        interpolated like a non-keyframe."""
+        if self.cfg.keyframe_removal_px <= 0:
+            return
+        mapped = [k for k in self.active[2:] if k not in self._pending]  # (never a gauge keyframe)
+        if len(mapped) < 3:
+            return
+        a, r, b = (self.keyframes[k] for k in (self.active[self.active.index(mapped[-3]) - 1], *mapped[-3:-1]))
+        if frame_distance(a.G, b.G, a.disp, b.disp, self.K_ba) >= 2 * self.cfg.keyframe_removal_px:
+            return
+        self.active.remove(r.id)
+        self.edges = [e for e in self.edges if r.id not in e]
+        self.edges += [e for e in ((a.id, b.id), (b.id, a.id)) if e not in self.edges]
+        if r.flow_from_prev is not None and b.flow_from_prev is not None:
+            b.flow_from_prev = compose_flows(r.flow_from_prev, b.flow_from_prev)
+        else:
+            b.flow_from_prev = None
+        b.prior_step = None  # (PoseNet's step was from r)
+        self.operator.forget(r.id)
+        for e in [e for e in self._edge_flow if r.id in e]:
+            del self._edge_flow[e]
+        T_a_r = (a.G @ se3_inv(r.G)).numpy()
+        for n in range(len(self.records) - 1, -1, -1):  # r's frame and those tracked against it
+            rec = self.records[n]
+            if rec.keyframe_id == r.id:
+                self.records[n] = _FrameRecord(rec.index, rec.stamp_ns, a.id, False, T_a_r @ rec.T_kf_cam)
+            elif rec.keyframe_id == a.id:
+                break
+        del self.keyframes[r.id]
+        self.removed_keyframes += 1
 
     def _prior_stack(self, ids: list[int]) -> torch.Tensor | None:
         """(N, h, w) prior inverse depths of the window, NaN (no pull) where a keyframe has none."""
@@ -394,29 +587,6 @@ class VisualOdometry:
                 return None
             flow = step if flow is None else compose_flows(flow, step)
         return flow if a < b else invert_flow(flow)
-
-    def _initialize(self) -> None:
-        r = self.cfg.init_edge_radius
-        ids = self.active
-        self.edges = [(a, b) for n, a in enumerate(ids) for m, b in enumerate(ids) if a != b and abs(n - m) <= r]
-        self._optimize(self.cfg.init_iterations, fixed_ids={ids[0]})
-        self.initialized = True
-
-    def _extend(self, kf: Keyframe) -> None:
-        ids = self.active
-        for k in range(1, self.cfg.edge_radius + 1):
-            if len(ids) > k:
-                other = ids[-1 - k]
-                self.edges += [(kf.id, other), (other, kf.id)]
-        while len(self.active) > self.cfg.window_keyframes:
-            self._retire(self.active.pop(0))
-        self.edges = [(i, j) for i, j in self.edges if i in self.active and j in self.active]
-        # The two oldest poses stay fixed: they set the gauge and carry the scale forward.
-        share = self._optimize(self.cfg.update_iterations, fixed_ids=set(self.active[:2]))
-        if share < self.cfg.min_valid_fraction:
-            self.lost_count += 1
-            self._just_lost = True
-            self._new_session()
 
     def _motion_only(self, kf: Keyframe, xy: np.ndarray, photo: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """Pose of a non-keyframe from the motion-filter flow against its keyframe

@@ -99,6 +99,18 @@ def se3_inv(T: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def se3_orthonormalize(T: torch.Tensor) -> torch.Tensor:
+    """T with its rotation projected back onto SO(3) (the nearest rotation, by SVD): a
+    pose that is re-composed again and again, G @ G_old^-1 @ G_new with the inverse taken
+    as a transpose, otherwise grows its rounding error threefold per composition."""
+    U, _, Vh = torch.linalg.svd(T[..., :3, :3])
+    D = torch.ones(*T.shape[:-2], 3, dtype=T.dtype, device=T.device)
+    D[..., 2] = torch.sign(torch.linalg.det(U @ Vh))
+    out = T.clone()
+    out[..., :3, :3] = (U * D[..., None, :]) @ Vh
+    return out
+
+
 def se3_adjoint(T: torch.Tensor) -> torch.Tensor:
     """6x6 adjoint for (tau, phi) ordering: exp(Ad(T) xi) = T exp(xi) T^-1."""
     R, t = T[..., :3, :3], T[..., :3, 3]

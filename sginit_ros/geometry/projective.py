@@ -84,3 +84,24 @@ def induced_flow(G_i, G_j, disp_i, intrinsics) -> torch.Tensor:
     proj = project_edges(G_i, G_j, disp_i, intrinsics)
     h, w = disp_i.shape[-2:]
     return proj.coords - pixel_grid(h, w, disp_i.dtype, disp_i.device)
+
+
+def frame_distance(G_i, G_j, disp_i, disp_j, intrinsics, beta: float = 0.3) -> float:
+    """DROID's keyframe distance: the mean length of the flow between frames i and j, mixing
+    the full motion's (weight beta) with the translation alone's (1 - beta, so a pure
+    rotation counts as little baseline), averaged over both directions. G: (4, 4)
+    world->camera; disp: (h, w); BA-grid pixels."""
+    def one_way(Ga, Gb, disp):
+        T_ba = Gb @ se3_inv(Ga)
+        T_trans = torch.eye(4, dtype=T_ba.dtype)
+        T_trans[:3, 3] = T_ba[:3, 3]
+        eye = torch.eye(4, dtype=T_ba.dtype)
+        lengths = []
+        for T in (T_ba, T_trans):
+            proj = project_edges(eye[None], T[None], disp[None], intrinsics)
+            h, w = disp.shape
+            flow = (proj.coords - pixel_grid(h, w, disp.dtype)).norm(dim=-1)[proj.valid]
+            lengths.append(float(flow.mean()) if flow.numel() else float("inf"))
+        return beta * lengths[0] + (1 - beta) * lengths[1]
+
+    return 0.5 * (one_way(G_i, G_j, disp_i) + one_way(G_j, G_i, disp_j))

@@ -13,6 +13,8 @@ rad²), UNCERTAIN_VAR while initialising or just after tracking was lost.
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -73,9 +75,11 @@ def _try_tf_message():
 
 
 class OutputPublisher:
-    """Publishers of one node; `publish(output)` is called from the worker thread."""
+    """Publishers of one node; `publish(output)` is called from the worker thread.
+    map_in_background: the keyframes' Path and depth come from publish_map(vo), called
+    by the mapper thread once they are optimised, instead of with the keyframe's pose."""
 
-    def __init__(self, node, cfg, recorder=None):
+    def __init__(self, node, cfg, recorder=None, map_in_background: bool = False):
         from nav_msgs.msg import Odometry, Path
         from sensor_msgs.msg import Image
 
@@ -94,6 +98,9 @@ class OutputPublisher:
         self.topics = {"odometry": self.odom_pub.topic_name, "path": self.path_pub.topic_name,
                        "keyframe_depth": self.depth_pub.topic_name if self.depth_pub else None}
         self._prev = None  # (stamp_ns, T) of the last published pose
+        self.map_in_background = map_in_background
+        self._image_frame = ""  # the latest image's frame_id (the depth's frame for publish_map)
+        self._map_lock = threading.Lock()
         self.counts = {"odometry": 0, "path": 0, "keyframe_depth": 0, "tf": 0}
 
     def _child_frame(self, image_frame: str) -> str:
@@ -144,10 +151,22 @@ class OutputPublisher:
                 p.position.x, p.position.y, p.position.z
             tf.transform.rotation = p.orientation
             self._send(self.tf_pub, self.TFMessage(transforms=[tf]), "tf", stamp_ns)
-        if res.is_keyframe:
+        self._image_frame = output.item.frame_id
+        if res.is_keyframe and not self.map_in_background:
             self._publish_path(vo, stamp_ns)
             if self.depth_pub is not None and res.inv_depth is not None:
                 self._publish_depth(res.inv_depth, stamp_ns, self._camera_frame(output.item.frame_id))
+
+    def publish_map(self, vo) -> None:
+        """Path and the newest optimised keyframe's depth, after a background mapping run."""
+        newest = vo.newest_mapped_keyframe()
+        if newest is None:
+            return
+        stamp_ns, inv_depth = newest
+        with self._map_lock:  # (a reset's flush may publish from another thread)
+            self._publish_path(vo, stamp_ns)
+            if self.depth_pub is not None:
+                self._publish_depth(inv_depth, stamp_ns, self._camera_frame(self._image_frame))
 
     def _publish_path(self, vo, stamp_ns: int) -> None:
         from geometry_msgs.msg import PoseStamped

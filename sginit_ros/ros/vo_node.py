@@ -108,11 +108,13 @@ def _make_node_class():
                 from sginit_ros.ros.recorder import OutputBag
 
                 self.recorder = OutputBag(self.cfg.record_out)
-            self.outputs = OutputPublisher(self, self.cfg, self.recorder)
             replay = bool(self.cfg.replay_bag)
+            live = not (replay and self.cfg.replay_rate == 0)
+            background = self.cfg.background_mapping and live
+            self.outputs = OutputPublisher(self, self.cfg, self.recorder, map_in_background=background)
             self.worker = VoWorker(lambda: build_vo(self.cfg, self.priors), self._on_output, self.get_logger().warning,
-                                   live=not (replay and self.cfg.replay_rate == 0),
-                                   queue_size=self.cfg.input.queue_size)
+                                   live=live, queue_size=self.cfg.input.queue_size, background_mapping=background,
+                                   on_mapped=self.outputs.publish_map)
             services = MutuallyExclusiveCallbackGroup()  # its own executor thread: waits never stall images
             self.create_service(Trigger, "~/reset", self._srv_reset, callback_group=services)
             self.create_service(Trigger, "~/save_trajectory", self._srv_save, callback_group=services)
@@ -252,7 +254,10 @@ def _make_node_class():
             self.worker.stop(drain=True)
             files = []
             try:
-                traj = self.worker.vo.finish()
+                vo = self.worker.vo
+                if self.worker.background_mapping and hasattr(vo, "map_pending") and vo.map_pending():
+                    self.outputs.publish_map(vo)  # the last keyframes' Path and depth
+                traj = vo.finish()
                 if len(traj.stamps_ns):
                     files = save_trajectory_files(traj, self.cfg.output.trajectory_dir)
                     self.get_logger().info(f"trajectory written: {' '.join(files)}")

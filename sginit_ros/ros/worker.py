@@ -1,6 +1,8 @@
 """The worker thread that owns the VisualOdometry. Callbacks only enqueue;
-the engine runs here, so the executor never waits on it. No rclpy imports:
-the worker is plain threading and testable on its own."""
+the engine runs here, so the executor never waits on it. With background
+mapping a second thread runs the window optimisation (VisualOdometry.map_pending)
+while the worker goes on tracking frames. No rclpy imports: the worker is plain
+threading and testable on its own."""
 from __future__ import annotations
 
 import collections
@@ -37,12 +39,18 @@ class VoWorker:
     live=True: a full queue drops its oldest frame (counted), so the newest
     image is always the next one processed; live=False (replay): submit blocks
     until there is room, so every frame is processed in order.
+    background_mapping=True: new keyframes are optimised on a mapper thread
+    (frames keep flowing meanwhile); on_mapped(vo) runs there after each
+    optimisation, e.g. to publish the refined keyframes.
     """
 
     def __init__(self, make_vo: Callable, on_output: Callable[[WorkerOutput], None],
-                 log_warning: Callable[[str], None], live: bool = True, queue_size: int = 4):
+                 log_warning: Callable[[str], None], live: bool = True, queue_size: int = 4,
+                 background_mapping: bool = False, on_mapped: Callable | None = None):
         self._make_vo = make_vo
-        self.vo = make_vo()
+        self.background_mapping = background_mapping
+        self._on_mapped = on_mapped
+        self.vo = self._new_vo()
         self._on_output = on_output
         self._warn = log_warning
         self.live = live
@@ -52,7 +60,12 @@ class VoWorker:
         self._cond = threading.Condition()
         self._stopping = False
         self._busy = False
-        self.stats = {"processed": 0, "dropped": 0, "resets": 0, "engine_errors": 0}
+        self.stats = {"processed": 0, "dropped": 0, "resets": 0, "engine_errors": 0, "mapping_runs": 0}
+        self._map_wanted = False
+        self._map_busy = False
+        self._mapper_error: str | None = None  # set by the mapper, handled by the worker (it owns resets)
+        self._mapper = threading.Thread(target=self._map_loop, name="sginit_vo_mapper", daemon=True) \
+            if self.background_mapping else None
         self._last_stamp = None
         self._last_K = None
         self._last_size = None
@@ -62,6 +75,8 @@ class VoWorker:
     # ------------------------------------------------------------ producer side
     def start(self) -> None:
         self._thread.start()
+        if self._mapper is not None:
+            self._mapper.start()
 
     def submit(self, item: FrameItem, timeout: float | None = None) -> bool:
         with self._cond:
@@ -115,10 +130,17 @@ class VoWorker:
             self._cond.notify_all()
         if self._thread.is_alive():
             self._thread.join(timeout)
+        if self._mapper is not None and self._mapper.is_alive():
+            self._mapper.join(timeout)
 
     def wait_idle(self, timeout: float | None = None) -> bool:
+        """Until no frame is queued or being tracked and the mapper has nothing left."""
         with self._cond:
-            return self._cond.wait_for(lambda: not self._queue and not self._busy, timeout)
+            return self._cond.wait_for(lambda: not self._queue and not self._busy and not self._mapping_due(),
+                                       timeout)
+
+    def _mapping_due(self) -> bool:
+        return self._mapper is not None and (self._map_wanted or self._map_busy)
 
     @property
     def queued(self) -> int:
@@ -129,9 +151,15 @@ class VoWorker:
         return 1000.0 / float(np.mean(self._proc_ms)) if self._proc_ms else 0.0
 
     # ------------------------------------------------------------ worker side
+    def _new_vo(self):
+        vo = self._make_vo()
+        if self.background_mapping and hasattr(vo, "map_pending"):  # (PoseNet-only odometry has no map)
+            vo.background_mapping = True
+        return vo
+
     def _reset(self, reason: str) -> None:
         self._warn(f"resetting the tracker: {reason}")
-        self.vo = self._make_vo()
+        self.vo = self._new_vo()
         self.stats["resets"] += 1
         self._last_stamp = self._last_K = self._last_size = None
 
@@ -168,6 +196,8 @@ class VoWorker:
     def _process(self, item: FrameItem) -> None:
         frame = item.frame
         reason = self._needs_reset(frame)
+        if self._mapper_error is not None:
+            reason, self._mapper_error = self._mapper_error, None
         if reason:
             self._reset(reason)
         t = time.perf_counter()
@@ -182,7 +212,40 @@ class VoWorker:
         self._last_stamp, self._last_K, self._last_size = frame.stamp_ns, frame.K, frame.size
         self.stats["processed"] += 1
         latency = (time.monotonic_ns() - item.received_ns) / 1e6
+        if self._mapper is not None and getattr(self.vo, "has_pending", False):
+            with self._cond:
+                self._map_wanted = True
+                self._cond.notify_all()
         try:
             self._on_output(WorkerOutput(item, result, latency, reason))
         except Exception:  # noqa: BLE001 - a publishing failure is logged, the engine goes on
             self._warn(f"publishing failed for frame {frame.index}:\n{traceback.format_exc(limit=5)}")
+
+    def _map_loop(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._map_wanted or (self._stopping and not self._thread.is_alive()),
+                                    timeout=0.5)
+                if not self._map_wanted:
+                    if self._stopping and not self._thread.is_alive():
+                        return
+                    continue
+                self._map_wanted, self._map_busy = False, True
+            vo = self.vo  # (a reset may swap it; the old one's run is then simply dropped)
+            try:
+                ran = vo.map_pending()
+            except Exception:  # noqa: BLE001 - the worker resets the tracker before its next frame
+                ran = False
+                self.stats["engine_errors"] += 1
+                self._warn(f"engine error while mapping (tracker reset):\n{traceback.format_exc(limit=5)}")
+                self._mapper_error = "engine error while mapping"
+            if ran:
+                self.stats["mapping_runs"] += 1
+                try:
+                    if self._on_mapped is not None and vo is self.vo:
+                        self._on_mapped(vo)
+                except Exception:  # noqa: BLE001 - a publishing failure is logged, mapping goes on
+                    self._warn(f"publishing the map failed:\n{traceback.format_exc(limit=5)}")
+            with self._cond:
+                self._map_busy = False
+                self._cond.notify_all()

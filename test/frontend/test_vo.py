@@ -1,4 +1,7 @@
 """The VO facade on rendered drives and on awkward input."""
+import threading
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -110,3 +113,80 @@ def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge(urban):
     for f in list(urban)[:12]:
         plain.track(f)
     assert plain.refine_globally() is None and not plain._edge_flow  # off by default: nothing kept
+
+
+def test_background_mapping_queues_keyframes_for_the_mapper(urban):
+    """background_mapping: track() stops before the BA and map_pending() (from any thread)
+    optimises what queued up; every frame still gets a pose and the map stays accurate."""
+    vo = VisualOdometry(SMALL, background_mapping=True)
+    frames = list(urban)
+    n = 0
+    while len(vo.active) < SMALL.warmup_keyframes + 2:  # no mapper yet: the warm-up waits
+        vo.track(frames[n])
+        n += 1
+    assert not vo.initialized and vo.has_pending
+    assert vo.map_pending() and vo.initialized and not vo.has_pending
+    stop = threading.Event()
+
+    def mapper():
+        while not stop.is_set():
+            if not vo.map_pending():
+                time.sleep(0.002)
+
+    thread = threading.Thread(target=mapper)
+    thread.start()
+    try:
+        results = [vo.track(f) for f in frames[n:]]
+    finally:
+        stop.set()
+        thread.join()
+    assert all(np.isfinite(r.T_world_cam).all() for r in results)
+    traj = vo.finish()
+    assert not vo.has_pending and traj.T_world_cam.shape == (len(urban), 4, 4)
+    R = torch.stack([kf.G[:3, :3] for kf in vo.keyframes.values()])
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-9)
+    err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
+    assert err["ate_sim3"] < 0.08 * err["path_length_m"], err  # the in-line run's bound
+
+
+def test_keyframes_added_during_a_mapping_run_follow_the_optimised_window(urban):
+    """A keyframe the frontend adds while the mapper optimises keeps its pose relative to
+    the newest optimised keyframe (it was placed against that keyframe's old pose)."""
+    vo = VisualOdometry(SMALL, background_mapping=True)
+    frames = iter(urban)
+    while not vo.has_pending or len(vo.active) < SMALL.warmup_keyframes:
+        vo.track(next(frames))
+    vo.map_pending()
+    while not vo.has_pending:
+        vo.track(next(frames))
+    job = vo._plan_mapping()  # the mapper's snapshot ...
+    while len(vo.active) == len(job.ids):  # ... then the frontend adds a keyframe
+        vo.track(next(frames))
+    late = vo.keyframes[vo.active[-1]]
+    newest = vo.keyframes[job.ids[-1]]
+    relative = late.G @ torch.linalg.inv(newest.G)
+    G_before = newest.G.clone()
+    vo._apply_mapping(job, *vo._optimize(job))
+    assert not torch.allclose(newest.G, G_before)  # the window moved ...
+    assert torch.allclose(late.G @ torch.linalg.inv(newest.G), relative, atol=1e-9)  # ... and took it along
+    assert vo.has_pending  # the late keyframe waits for the next run
+
+
+def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban):
+    cfg = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, keyframe_removal_px=2.0)
+    vo = VisualOdometry(cfg)  # (removes 4 of 15 keyframes on this drive)
+    results = [vo.track(f) for f in urban]
+    assert vo.removed_keyframes > 0
+    assert all(i in vo.keyframes and j in vo.keyframes for i, j in vo.edges)
+    assert all(r.keyframe_id in vo.keyframes for r in vo.records)
+    assert all(any(k in e for e in vo.edges) for k in vo.active)  # the graph stays connected
+    traj = vo.finish()
+    kf_frames = {r.index for r in results if r.is_keyframe}
+    assert traj.T_world_cam.shape == (len(urban), 4, 4) and np.isfinite(traj.T_world_cam).all()
+    assert traj.is_keyframe.sum() == len(kf_frames) - vo.removed_keyframes
+    err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
+    assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
+    plain = VisualOdometry(SMALL)
+    for f in urban:
+        plain.track(f)
+    assert plain.removed_keyframes == 0

@@ -1,8 +1,8 @@
 """SE(3) maps and the analytic Jacobians of the induced flow against finite differences."""
 import torch
 
-from sginit_ros.geometry.lie import se3_adjoint, se3_exp, se3_interpolate, se3_inv, se3_log
-from sginit_ros.geometry.projective import induced_flow, project_edges
+from sginit_ros.geometry.lie import se3_adjoint, se3_exp, se3_interpolate, se3_inv, se3_log, se3_orthonormalize
+from sginit_ros.geometry.projective import frame_distance, induced_flow, project_edges
 
 D = torch.float64
 
@@ -65,3 +65,42 @@ def test_identity_pose_induces_zero_flow_and_pure_rotation_ignores_depth():
     f1 = induced_flow(Gi, Gj, d, K)
     f2 = induced_flow(Gi, Gj, d * 3, K)
     assert (f1 - f2).abs().max() < 1e-9 and f1.abs().max() > 1.0
+
+
+def test_frame_distance_counts_rotation_by_beta_and_is_symmetric():
+    h, w = 12, 16
+    K = torch.tensor([10.0, 10.0, 8.0, 6.0], dtype=D)
+    d = torch.full((h, w), 0.5, dtype=D)
+    eye = torch.eye(4, dtype=D)
+    assert frame_distance(eye, eye, d, d, K) < 1e-12
+    turn = torch.zeros(6, dtype=D)
+    turn[4] = 0.05
+    G_rot = se3_exp(turn[None])[0]
+    full = frame_distance(eye, G_rot, d, d, K, beta=1.0)
+    assert full > 0.3 and abs(frame_distance(eye, G_rot, d, d, K, beta=0.3) - 0.3 * full) < 1e-9  # no baseline
+    step = torch.zeros(6, dtype=D)
+    step[0] = 0.2
+    G_step = se3_exp(step[None])[0]
+    a = frame_distance(eye, G_step, d, d, K)
+    assert a > 0.5 and abs(a - frame_distance(G_step, eye, d, d, K)) < 1e-9
+    assert frame_distance(eye, G_step, 2 * d, 2 * d, K) > 1.9 * a  # nearer scene, more parallax
+
+
+def test_orthonormalize_restores_a_rotation_that_repeated_composition_would_blow_up():
+    xi = torch.tensor([[0.3, -0.1, 0.2, 0.1, -0.4, 0.25]], dtype=D)
+    T = se3_exp(xi)[0]
+    bad = T.clone()
+    bad[:3, :3] *= 1 + 1e-6  # the drift of many compositions
+    bad[0, 1] += 1e-6
+    fixed = se3_orthonormalize(bad)
+    R = fixed[:3, :3]
+    assert torch.allclose(R @ R.T, torch.eye(3, dtype=D), atol=1e-12) and abs(float(torch.linalg.det(R)) - 1) < 1e-12
+    assert torch.allclose(fixed, T, atol=1e-5) and torch.equal(fixed[:3, 3], bad[:3, 3])
+    # the mapper's correction of late keyframes, G @ G_old^-1 @ G_new, where each corrected
+    # pose is the next one's reference: the error triples per round unless projected back
+    drift, kept = bad, bad
+    for _ in range(10):
+        drift = drift @ se3_inv(drift) @ drift
+        kept = se3_orthonormalize(kept @ se3_inv(kept) @ kept)
+    assert abs(float(torch.linalg.det(drift[:3, :3])) - 1) > 0.1
+    assert abs(float(torch.linalg.det(kept[:3, :3])) - 1) < 1e-12

@@ -1,0 +1,49 @@
+"""The VO worker (plain threads, no rclpy): its queue policy and background mapping."""
+import time
+
+import numpy as np
+import pytest
+
+from sginit_ros.config import FrontendConfig
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.eval.trajectory_metrics import trajectory_errors
+from sginit_ros.frontend.vo import VisualOdometry
+from sginit_ros.ros.worker import FrameItem, VoWorker
+
+SMALL = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2)
+
+
+@pytest.fixture(scope="module")
+def urban():
+    return SyntheticSource("urban", frames=40, seed=101, size=(96, 320))
+
+
+def test_live_queue_drops_the_oldest_frame_and_counts_it(urban):
+    outputs, warnings = [], []
+    worker = VoWorker(lambda: VisualOdometry(SMALL), outputs.append, warnings.append, live=True, queue_size=1)
+    for f in list(urban)[:5]:  # (not started yet: nothing is taken off the queue)
+        assert worker.submit(FrameItem(f, "cam", time.monotonic_ns()))
+    assert worker.stats["dropped"] == 4 and worker.queued == 1
+    worker.start()
+    assert worker.wait_idle(timeout=30)
+    worker.stop()
+    assert [o.result.index for o in outputs] == [4] and not warnings  # the newest frame survived
+
+
+def test_background_mapping_tracks_every_frame_and_hands_over_the_map(urban):
+    outputs, mapped, warnings = [], [], []
+    worker = VoWorker(lambda: VisualOdometry(SMALL), outputs.append, warnings.append, live=False, queue_size=2,
+                      background_mapping=True, on_mapped=lambda vo: mapped.append(vo.newest_mapped_keyframe()))
+    assert worker.vo.background_mapping
+    worker.start()
+    for f in urban:
+        assert worker.submit(FrameItem(f, "cam", time.monotonic_ns()), timeout=30)
+    assert worker.wait_idle(timeout=60)
+    worker.stop()
+    assert [o.result.index for o in outputs] == list(range(len(urban))) and not warnings
+    assert worker.stats["mapping_runs"] >= 1 and len(mapped) == worker.stats["mapping_runs"]
+    stamps = [m[0] for m in mapped]
+    assert stamps == sorted(stamps) and all(np.isfinite(m[1]).all() for m in mapped)
+    traj = worker.vo.finish()
+    err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
+    assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
