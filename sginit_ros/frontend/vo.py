@@ -118,6 +118,10 @@ class VisualOdometry:
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
         """Forget everything (a new recording or camera)."""
+        with self._lock:
+            self._reset_state()
+
+    def _reset_state(self) -> None:
         self.operator = self._operator_arg or DisFlowOperator(
             self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma, self.cfg.flow_recompute_px,
                                self.cfg.flow_recompute_window))
@@ -138,7 +142,8 @@ class VisualOdometry:
         self._just_lost = False
         self._edge_flow: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # for the global BA
         self._pending: list[int] = []  # keyframes the mapper has not optimised yet
-        self._generation = 0  # bumped by every new session: a mapping run of an older one is void
+        # bumped by every reset and new session: a mapping run planned before is void
+        self._generation = getattr(self, "_generation", -1) + 1
         if hasattr(self.initializer, "reset"):
             self.initializer.reset()
 

@@ -190,3 +190,15 @@ def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban):
     for f in urban:
         plain.track(f)
     assert plain.removed_keyframes == 0
+
+
+def test_a_mapping_run_planned_before_a_reset_is_dropped(urban):
+    vo = VisualOdometry(SMALL, background_mapping=True)
+    frames = iter(urban)
+    while not vo.has_pending:
+        vo.track(next(frames))
+    job = vo._plan_mapping()
+    result = vo._optimize(job)
+    vo.reset()
+    vo._apply_mapping(job, *result)  # (what a mapper thread would do after the reset)
+    assert not vo.keyframes and not vo.initialized and not vo.has_pending
