@@ -328,7 +328,12 @@ class VisualOdometry:
             kfs = list(self.keyframes.values())  # (ids ascend: insertion order)
             if last is not None:
                 kfs = kfs[-last:] if last > 0 else []
-            return [(kf.stamp_ns, self._world_pose(kf)) for kf in kfs]
+            if not kfs:
+                return []
+            # one batched inverse: per keyframe it held the lock for ~27 ms at 939 keyframes
+            T_map_cam = se3_inv(torch.stack([kf.G for kf in kfs])).numpy()
+            anchors = np.stack([self.session_anchor[kf.session] for kf in kfs])
+            return list(zip((kf.stamp_ns for kf in kfs), anchors @ T_map_cam))
 
     def newest_mapped_keyframe(self) -> tuple[int, np.ndarray] | None:
         """(stamp_ns, BA-grid inverse depth) of the newest keyframe the mapper has optimised."""

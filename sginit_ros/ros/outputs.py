@@ -100,6 +100,7 @@ class OutputPublisher:
         self._prev = None  # (stamp_ns, T) of the last published pose
         self.map_in_background = map_in_background
         self._image_frame = ""  # the latest image's frame_id (the depth's frame for publish_map)
+        self._path_cache: dict[int, tuple[bytes, object]] = {}  # keyframe stamp -> (pose bytes, PoseStamped)
         self._map_lock = threading.Lock()
         self.counts = {"odometry": 0, "path": 0, "keyframe_depth": 0, "tf": 0}
 
@@ -117,6 +118,7 @@ class OutputPublisher:
 
     def reset(self) -> None:
         self._prev = None
+        self._path_cache = {}
 
     def publish(self, output, vo) -> None:
         from nav_msgs.msg import Odometry
@@ -175,12 +177,22 @@ class OutputPublisher:
         path = Path()
         path.header.stamp = stamp_msg(stamp_ns)
         path.header.frame_id = self.cfg.frames.odom_frame
+        # Keyframes that left the window no longer move: their PoseStamped is reused (building
+        # ~1000 of them took ~95 ms per keyframe, starving the tracking thread).
+        cache = {}
         for kf_stamp, T_world_cam in vo.keyframe_history(self.cfg.output.path_max_length):
-            ps = PoseStamped()
-            ps.header.stamp = stamp_msg(kf_stamp)
-            ps.header.frame_id = self.cfg.frames.odom_frame
-            ps.pose = _pose_msg(child_pose(T_world_cam, self.T_base_cam))
-            path.poses.append(ps)
+            key = T_world_cam.tobytes()
+            hit = self._path_cache.get(kf_stamp)
+            if hit is not None and hit[0] == key:
+                ps = hit[1]
+            else:
+                ps = PoseStamped()
+                ps.header.stamp = stamp_msg(kf_stamp)
+                ps.header.frame_id = self.cfg.frames.odom_frame
+                ps.pose = _pose_msg(child_pose(T_world_cam, self.T_base_cam))
+            cache[kf_stamp] = (key, ps)
+        self._path_cache = cache
+        path.poses = [ps for _, ps in cache.values()]
         self._send(self.path_pub, path, "path", stamp_ns)
 
     def _publish_depth(self, inv_depth: np.ndarray, stamp_ns: int, frame_id: str) -> None:

@@ -90,6 +90,10 @@ def _make_node_class():
             super().__init__("vo_node", **kwargs)
             self.cfg: SginitConfig = declare_config(self)
             set_engine_threads(self.cfg, auto=1)
+            if self.cfg.background_mapping:
+                # The tracking thread re-takes the GIL after every torch / OpenCV call; with the
+                # mapper busy in Python it waited up to the 5 ms switch interval each time.
+                sys.setswitchinterval(0.001)
             from sginit_ros.pipeline import PRIOR_MODES, load_priors
 
             needs_priors = self.cfg.init.mode in PRIOR_MODES or self.cfg.init.mode == "posenet_only"
