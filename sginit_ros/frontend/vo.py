@@ -251,7 +251,7 @@ class VisualOdometry:
             return np.eye(4)
         ref = last
         if last.id in self._pending:
-            mapped = [k for k in self.active if k not in self._pending]
+            mapped = self._mapped_ids()
             chain = self._chain_flow(mapped[-1], last.id) if mapped else None
             if chain is not None:
                 ref = self.keyframes[mapped[-1]]
@@ -340,7 +340,7 @@ class VisualOdometry:
         with self._lock:
             if not self.initialized:
                 return None
-            mapped = [k for k in self.active if k not in self._pending]
+            mapped = self._mapped_ids()
             if not mapped:
                 return None
             kf = self.keyframes[mapped[-1]]
@@ -360,6 +360,10 @@ class VisualOdometry:
     # ------------------------------------------------------------------ internals
     def _world_pose(self, kf: Keyframe) -> np.ndarray:
         return self.session_anchor[kf.session] @ se3_inv(kf.G).numpy()
+
+    def _mapped_ids(self) -> list[int]:
+        """The active keyframes the mapper has optimised, oldest first (pending ones are newer)."""
+        return [k for k in self.active if k not in self._pending]
 
     def _status(self, notes: list[str]) -> Status:
         if self._just_lost:  # (reported once, on the first result after the loss)
@@ -470,7 +474,7 @@ class VisualOdometry:
         ii = torch.tensor([pos[i] for i, _ in edges])
         jj = torch.tensor([pos[j] for _, j in edges])
         grid = pixel_grid(*self.grid_hw)
-        newest = ids[-1]
+        new_edges = [n for n, (i, j) in enumerate(edges) if ids[-1] in (i, j)]
         valid_share = 0.0
         targets = weights = None
         # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
@@ -483,7 +487,6 @@ class VisualOdometry:
             tw = torch.from_numpy(weights).double()
             G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, job.fixed,
                                   self.ba_params, job.prior)
-            new_edges = [n for n, (i, j) in enumerate(edges) if newest in (i, j)]
             if new_edges:
                 valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
         flows = None
@@ -522,7 +525,7 @@ class VisualOdometry:
         interpolated like a non-keyframe."""
         if self.cfg.keyframe_removal_px <= 0:
             return
-        mapped = [k for k in self.active[2:] if k not in self._pending]  # (never a gauge keyframe)
+        mapped = self._mapped_ids()[2:]  # (never a gauge keyframe)
         if len(mapped) < 3:
             return
         a, r, b = (self.keyframes[k] for k in (self.active[self.active.index(mapped[-3]) - 1], *mapped[-3:-1]))

@@ -259,7 +259,7 @@ def _make_node_class():
             files = []
             try:
                 vo = self.worker.vo
-                if self.worker.background_mapping and hasattr(vo, "map_pending") and vo.map_pending():
+                if getattr(vo, "background_mapping", False) and vo.map_pending():  # (set by the worker)
                     self.outputs.publish_map(vo)  # the last keyframes' Path and depth
                 traj = vo.finish()
                 if len(traj.stamps_ns):
