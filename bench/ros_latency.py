@@ -99,6 +99,9 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     end = time.monotonic() + 10
     while time.monotonic() < end and len(latencies) + int(diag.get("queue_drops", 0)) < n_frames:
         rclpy.spin_once(node, timeout_sec=0.05)
+    end = time.monotonic() + 1.5  # one more /diagnostics (1 Hz) after the last frame
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
     vo.send_signal(2)
     try:
         vo.wait(60)
@@ -116,6 +119,7 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
         err = trajectory_errors(gt[[k for k, _ in known]], tum_rows_to_matrices(np.array([row for _, row in known])))
         live_ate = round(100 * err["ate_sim3"] / err["path_length_m"], 3)
     return {"rate_hz": rate, "frames_sent": n_frames, "odometry_received": len(latencies),
+            "images_received": int(diag.get("images", -1)),  # (sent - this: lost in transport, best effort)
             "drops": int(diag.get("queue_drops", -1)), "processed_fps": float(diag.get("fps", "nan")),
             "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1), "vo_node_rss_mb": rss,

@@ -22,6 +22,7 @@ class KeyframeInit:
     disp: torch.Tensor  # (h, w) initial inverse depth, in the map's scale
     prior_disp: torch.Tensor | None = None  # DepthNet's own inverse depth (priors' scale), when it gave one
     prior_step: float | None = None  # length of PoseNet's translation from the previous keyframe (priors' scale)
+    depth_input: torch.Tensor | None = None  # DepthNet's input when its run was deferred (SGInit.depth_prior)
 
 
 class Initializer(Protocol):
@@ -145,14 +146,28 @@ class SGInit:
         flow = induced_flow(last.G[None], G_new[None], last.disp[None], K_ba)[0]
         return flow.numpy().astype("float32")
 
-    def keyframe(self, image, history, shape, initialized) -> KeyframeInit:
+    @property
+    def defers_depth(self) -> bool:
+        """Whether keyframe(defer_depth=True) can leave DepthNet for later (depth_prior)."""
+        return self.use_depth
+
+    def depth_prior(self, x, history: list, shape) -> tuple[torch.Tensor, torch.Tensor]:
+        """DepthNet's inverse depth of a keyframe (priors' scale) and the same in the map's
+        scale over `history`, the keyframes before it."""
+        raw = self.priors.inv_depth(x, size=shape)[0, 0].double().cpu()
+        return raw, raw * depth_scale(history)
+
+    def keyframe(self, image, history, shape, initialized, defer_depth: bool = False) -> KeyframeInit:
+        """defer_depth: return DepthNet's input instead of running it (the caller runs
+        depth_prior later, e.g. on a mapping thread); disp is then DefaultInit's."""
         init = self.fallback.keyframe(image, history, shape, initialized)
         if self._uses_priors(initialized):
             if self.use_depth:
-                raw = self.priors.inv_depth(self._image if self._image is not None else image,
-                                            size=shape)[0, 0].double().cpu()
-                init.prior_disp = raw
-                init.disp = raw * depth_scale(history)
+                x = self.priors.prepare(self._image if self._image is not None else image)
+                if defer_depth:
+                    init.depth_input = x
+                else:
+                    init.prior_disp, init.disp = self.depth_prior(x, history, shape)
             if self.use_pose and history and self._prev is not None:
                 init.G, init.prior_step = self._pose_now(history[-1], history)
         self._since_kf = torch.eye(4, dtype=torch.float64)  # this frame is the new reference

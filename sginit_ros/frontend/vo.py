@@ -72,6 +72,7 @@ class Keyframe:
     disp_prior: torch.Tensor | None = None  # the priors' inverse depth in the map's scale, for the DBA's prior residual
     prior_disp: torch.Tensor | None = None  # DepthNet's own inverse depth (priors' scale)
     prior_step: float | None = None  # PoseNet's step from the previous keyframe (priors' scale)
+    depth_input: torch.Tensor | None = None  # DepthNet's input, until the mapper runs it (background mode)
 
 
 @dataclass
@@ -168,6 +169,7 @@ class VisualOdometry:
         round over all new keyframes. Safe to call from another thread; returns whether
         an optimisation ran."""
         with self._map_lock:
+            self._run_depth_priors()
             with self._lock:
                 job = self._plan_mapping()
             if job is None:
@@ -382,7 +384,12 @@ class VisualOdometry:
                       check=None) -> Keyframe:
         """check: the motion filter's photometric_check of flow_from_prev, when there is one."""
         history = [self.keyframes[i] for i in self.active]
-        init = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
+        if self.background_mapping and getattr(self.initializer, "defers_depth", False):
+            # DepthNet (~50 ms at 192x640 on 2 cores) runs on the mapper: the keyframe waits
+            # for it there anyway, and frames keep their latency
+            init = self.initializer.keyframe(image, history, self.grid_hw, self.initialized, defer_depth=True)
+        else:
+            init = self.initializer.keyframe(image, history, self.grid_hw, self.initialized)
         G = init.G
         gives_pose = getattr(self.initializer, "provides_pose", False)
         if history and check is not None:
@@ -391,7 +398,7 @@ class VisualOdometry:
             elif self.cfg.two_view_guess and not gives_pose:
                 G = self._two_view_guess(history, check, G)
         kf = Keyframe(self._next_id, frame.index, frame.stamp_ns, image, G, init.disp, self.session, flow_from_prev,
-                      prior_disp=init.prior_disp, prior_step=init.prior_step)
+                      prior_disp=init.prior_disp, prior_step=init.prior_step, depth_input=init.depth_input)
         if self.cfg.depth_prior_weight > 0 and init.prior_disp is not None:
             kf.disp_prior = init.disp.clone()
         self._next_id += 1
@@ -418,7 +425,7 @@ class VisualOdometry:
         its depth only (in the window they are views of the stacked BA tensors, whose whole
         storage a view keeps alive: ~0.4 MB per retired keyframe before)."""
         kf = self.keyframes[kid]
-        kf.image = kf.flow_from_prev = kf.disp_prior = kf.prior_disp = None
+        kf.image = kf.flow_from_prev = kf.disp_prior = kf.prior_disp = kf.depth_input = None
         kf.G, kf.disp = kf.G.clone(), kf.disp.to(torch.float32, copy=True)
         self.operator.forget(kid)
         if self._edge_flow:  # the global BA's edges: only those it can still reach
@@ -426,11 +433,35 @@ class VisualOdometry:
             for e in [e for e in self._edge_flow if max(e) < oldest]:
                 del self._edge_flow[e]
 
+    def _run_depth_priors(self) -> None:
+        """DepthNet for the queued keyframes whose run track() deferred, outside the state
+        lock; each then starts from the priors' depth as it would have in line."""
+        with self._lock:
+            todo = [(k, self.keyframes[k].depth_input, self._generation) for k in self._pending
+                    if self.keyframes[k].depth_input is not None]
+        for kid, x, generation in todo:
+            with self._lock:
+                history = [self.keyframes[k] for k in self.active if k < kid]
+            raw, disp = self.initializer.depth_prior(x, history, self.grid_hw)
+            with self._lock:
+                if generation == self._generation and self.keyframes[kid].depth_input is not None:
+                    self._set_depth_prior(self.keyframes[kid], raw, disp)  # (else a new session meanwhile)
+
+    def _set_depth_prior(self, kf: Keyframe, raw: torch.Tensor, disp: torch.Tensor) -> None:
+        kf.prior_disp, kf.disp, kf.depth_input = raw, disp, None
+        if self.cfg.depth_prior_weight > 0:
+            kf.disp_prior = disp.clone()
+
     def _plan_mapping(self) -> "_MappingJob | None":
         """Under the state lock: the graph changes the pending keyframes bring (warm-up
         graph, or their edges and the window's retirements) and a snapshot of the window."""
         if not self.has_pending:
             return None
+        for kid in self._pending:  # (queued after _run_depth_priors: rare, so run here, in the lock)
+            kf = self.keyframes[kid]
+            if kf.depth_input is not None:
+                self._set_depth_prior(kf, *self.initializer.depth_prior(
+                    kf.depth_input, [self.keyframes[k] for k in self.active if k < kid], self.grid_hw))
         pending, self._pending = self._pending, []
         warmup = not self.initialized
         if warmup:

@@ -45,6 +45,7 @@ Examples:
 """
 
 WAIT_WARN_PERIOD_S = 5.0
+MEMORY_TRIM_PERIOD_S = 5.0
 SERVICE_TIMEOUT_S = 30.0
 
 
@@ -69,9 +70,26 @@ def save_trajectory_files(trajectory, folder: str | Path) -> list[str]:
     return [str(tum), str(kitti)]
 
 
+class _Yield:
+    """An awaitable that hands control back to the executor once."""
+
+    def __await__(self):
+        yield
+
+
+async def _worker_result(future, timeout: float):
+    """The result of a VoWorker.call_soon future, awaited inside an executor task: the
+    executor resumes the task once per wait cycle (<= 0.1 s, or at the next message)."""
+    deadline = time.monotonic() + timeout
+    while not future.done():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the VO worker did not answer within {timeout:.0f} s")
+        await _Yield()
+    return future.result()
+
+
 def _make_node_class():
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
     from rclpy.node import Node
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -119,11 +137,15 @@ def _make_node_class():
             self.worker = VoWorker(lambda: build_vo(self.cfg, self.priors), self._on_output, self.get_logger().warning,
                                    live=live, queue_size=self.cfg.input.queue_size, background_mapping=background,
                                    on_mapped=self.outputs.publish_map)
-            services = MutuallyExclusiveCallbackGroup()  # its own executor thread: waits never stall images
-            self.create_service(Trigger, "~/reset", self._srv_reset, callback_group=services)
-            self.create_service(Trigger, "~/save_trajectory", self._srv_save, callback_group=services)
+            # (coroutines: while they wait for the worker, the executor goes on taking images)
+            self.create_service(Trigger, "~/reset", self._srv_reset)
+            self.create_service(Trigger, "~/save_trajectory", self._srv_save)
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self.create_timer(1.0, self._publish_diagnostics)
+            from sginit_ros.ros.allocator import release_free_memory
+
+            # freed frame buffers stay in glibc's heap holes otherwise: RSS crept up in long runs
+            self.create_timer(MEMORY_TRIM_PERIOD_S, release_free_memory)
             self.worker.start()
             self.replay = None
             if replay:
@@ -203,9 +225,9 @@ def _make_node_class():
             del self._latency_ms[:-100]
             self._status = output.result.status.value
 
-        def _srv_reset(self, request, response):
+        async def _srv_reset(self, request, response):
             try:
-                self.worker.request_reset("~/reset service", timeout=SERVICE_TIMEOUT_S)
+                await _worker_result(self.worker.reset_soon("~/reset service"), SERVICE_TIMEOUT_S)
                 self.outputs.reset()
                 response.success, response.message = True, "tracker reset"
             except (TimeoutError, RuntimeError) as exc:
@@ -213,14 +235,17 @@ def _make_node_class():
             return response
 
         def save_trajectory(self) -> list[str]:
-            traj = self.worker.call(lambda vo: vo.finish(), timeout=SERVICE_TIMEOUT_S)
+            return self._save(self.worker.call(lambda vo: vo.finish(), timeout=SERVICE_TIMEOUT_S))
+
+        def _save(self, traj) -> list[str]:
             if len(traj.stamps_ns) == 0:
                 return []
             return save_trajectory_files(traj, self.cfg.output.trajectory_dir)
 
-        def _srv_save(self, request, response):
+        async def _srv_save(self, request, response):
             try:
-                files = self.save_trajectory()
+                traj = await _worker_result(self.worker.call_soon(lambda vo: vo.finish()), SERVICE_TIMEOUT_S)
+                files = self._save(traj)
                 response.success = bool(files)
                 response.message = " ".join(files) if files else "no frames tracked yet"
             except (TimeoutError, RuntimeError, OSError) as exc:
@@ -290,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from sginit_ros.data.frame import DataError
@@ -304,7 +329,12 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     try:
         node = _make_node_class()()
-        executor = MultiThreadedExecutor(num_threads=3)
+        # Single-threaded: every callback only converts and enqueues, and the services await
+        # the worker as coroutines. rclpy's MultiThreadedExecutor re-submitted a callback
+        # still queued in its thread pool on every spin: with the engine's threads holding
+        # the GIL, thousands of copies piled up ahead of the images, which then arrived
+        # ~0.6 s late in bursts that overflowed the live queue (the drops of long runs).
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok() and not stop.is_set() and not node.done.is_set():
             executor.spin_once(timeout_sec=0.1)

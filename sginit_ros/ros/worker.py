@@ -6,6 +6,7 @@ threading and testable on its own."""
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import threading
 import time
 import traceback
@@ -94,32 +95,33 @@ class VoWorker:
             self._cond.notify_all()
         return True
 
-    def call(self, fn: Callable, timeout: float = 30.0):
-        """Run fn(vo) on the worker thread between two frames and return its result."""
-        done = threading.Event()
-        box: dict = {}
+    def call_soon(self, fn: Callable) -> concurrent.futures.Future:
+        """Queue fn(vo) to run on the worker thread between two frames; the future gets
+        its result or its exception (callers that must not block poll it)."""
+        future: concurrent.futures.Future = concurrent.futures.Future()
 
         def task(vo):
             try:
-                box["value"] = fn(vo)
+                future.set_result(fn(vo))
             except Exception as exc:  # noqa: BLE001 - handed back to the caller
-                box["error"] = exc
-            finally:
-                done.set()
+                future.set_exception(exc)
 
         with self._cond:
             self._calls.append(task)
             self._cond.notify_all()
         if not self._thread.is_alive():
             raise RuntimeError("the VO worker is not running")
-        if not done.wait(timeout):
-            raise TimeoutError(f"the VO worker did not answer within {timeout:.0f} s")
-        if "error" in box:
-            raise box["error"]
-        return box.get("value")
+        return future
 
-    def request_reset(self, reason: str, timeout: float = 30.0) -> None:
-        self.call(lambda vo: self._reset(reason), timeout)
+    def call(self, fn: Callable, timeout: float = 30.0):
+        """Run fn(vo) on the worker thread between two frames and return its result."""
+        try:
+            return self.call_soon(fn).result(timeout)
+        except concurrent.futures.TimeoutError:
+            raise TimeoutError(f"the VO worker did not answer within {timeout:.0f} s") from None
+
+    def reset_soon(self, reason: str) -> concurrent.futures.Future:
+        return self.call_soon(lambda vo: self._reset(reason))
 
     def stop(self, drain: bool = True, timeout: float | None = None) -> None:
         """Stop after the queued frames (drain) or at once; joins the thread."""

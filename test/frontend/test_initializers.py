@@ -174,3 +174,23 @@ def test_new_edges_start_from_the_chained_flow_unless_posenet_gave_the_pose(prio
         vo.track(f)
     assert vo.initialized
     assert bool(asked) == uses_chain
+
+
+def test_background_mapping_runs_depthnet_on_the_mapper_not_in_track(priors, monkeypatch):
+    """DepthNet (the slow prior) waits for map_pending(); the keyframe then starts from it as in line."""
+    src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
+    vo = build_vo(_cfg("sginit"), priors)
+    vo.background_mapping = True
+    calls = []
+    original = priors.inv_depth
+    monkeypatch.setattr(priors, "inv_depth", lambda *a, **k: calls.append(1) or original(*a, **k))
+    for f in src:
+        vo.track(f)
+    assert not calls and vo.has_pending
+    waiting = [vo.keyframes[k] for k in vo._pending]
+    assert all(k.depth_input is not None and k.prior_disp is None for k in waiting)
+    first = resize_frame(src[0], vo.size).image
+    assert vo.map_pending() and len(calls) == len(waiting)
+    assert all(k.depth_input is None and k.prior_disp is not None for k in waiting)
+    expected = original(first, size=vo.grid_hw)[0, 0].double()
+    assert torch.allclose(vo.keyframes[0].prior_disp, expected, atol=1e-6)

@@ -47,3 +47,20 @@ def test_background_mapping_tracks_every_frame_and_hands_over_the_map(urban):
     traj = worker.vo.finish()
     err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
     assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
+
+
+def test_call_soon_runs_between_frames_and_hands_back_results_and_errors(urban):
+    outputs = []
+    worker = VoWorker(lambda: VisualOdometry(SMALL), outputs.append, print, live=False, queue_size=2)
+    worker.start()
+    for f in list(urban)[:3]:
+        worker.submit(FrameItem(f, "cam", time.monotonic_ns()), timeout=30)
+    count = worker.call_soon(lambda vo: len(vo.records))  # (a service's coroutine polls this)
+    failing = worker.call_soon(lambda vo: 1 / 0)
+    assert count.result(timeout=30) == len(outputs) > 0  # (every frame queued before it was tracked)
+    with pytest.raises(ZeroDivisionError):
+        failing.result(timeout=30)
+    assert worker.reset_soon("test").result(timeout=30) is None and worker.stats["resets"] == 1
+    worker.stop()
+    with pytest.raises(RuntimeError, match="not running"):
+        worker.call_soon(lambda vo: None)
