@@ -134,6 +134,8 @@ def main() -> None:
     ap.add_argument("--rates", type=float, nargs="+", default=[10.0, 20.0])
     ap.add_argument("--size", default="192x640")
     ap.add_argument("--drive-frames", type=int, default=200, help="rendered frames, looped")
+    ap.add_argument("--preset", default="urban", help="synthetic drive: urban, fast, turns, ...")
+    ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--domain", default="91")
     ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                     help="extra vo_node parameter, e.g. background_mapping:=false (repeatable)")
@@ -141,9 +143,9 @@ def main() -> None:
     from sginit_ros.data.synthetic import SyntheticSource
 
     h, w = (int(v) for v in args.size.split("x"))
-    src = SyntheticSource("urban", frames=args.drive_frames, seed=2, size=(h, w))
+    src = SyntheticSource(args.preset, frames=args.drive_frames, seed=args.seed, size=(h, w))
     frames = [src[i].image for i in range(len(src))]
-    result = {"size": args.size, "params": args.param,
+    result = {"size": args.size, "drive": f"{args.preset} seed {args.seed}", "params": args.param,
               "runs": [run_rate(frames, src.gt_poses, src.K, r, args.frames, args.size, args.domain, args.param) for r in args.rates]}
     print(json.dumps(result, indent=2))
 
