@@ -441,11 +441,15 @@ class VisualOdometry:
                     if self.keyframes[k].depth_input is not None]
         for kid, x, generation in todo:
             with self._lock:
-                history = [self.keyframes[k] for k in self.active if k < kid]
+                history = self._keyframes_before(kid)
             raw, disp = self.initializer.depth_prior(x, history, self.grid_hw)
             with self._lock:
                 if generation == self._generation and self.keyframes[kid].depth_input is not None:
                     self._set_depth_prior(self.keyframes[kid], raw, disp)  # (else a new session meanwhile)
+
+    def _keyframes_before(self, kid: int) -> list[Keyframe]:
+        """The active keyframes older than kid: the history its depth prior is scaled over."""
+        return [self.keyframes[k] for k in self.active if k < kid]
 
     def _set_depth_prior(self, kf: Keyframe, raw: torch.Tensor, disp: torch.Tensor) -> None:
         kf.prior_disp, kf.disp, kf.depth_input = raw, disp, None
@@ -460,8 +464,8 @@ class VisualOdometry:
         for kid in self._pending:  # (queued after _run_depth_priors: rare, so run here, in the lock)
             kf = self.keyframes[kid]
             if kf.depth_input is not None:
-                self._set_depth_prior(kf, *self.initializer.depth_prior(
-                    kf.depth_input, [self.keyframes[k] for k in self.active if k < kid], self.grid_hw))
+                self._set_depth_prior(kf, *self.initializer.depth_prior(kf.depth_input, self._keyframes_before(kid),
+                                                                        self.grid_hw))
         pending, self._pending = self._pending, []
         warmup = not self.initialized
         if warmup:

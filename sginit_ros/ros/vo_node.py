@@ -98,6 +98,7 @@ def _make_node_class():
     from sginit_ros.data.frame import DataError, Frame
     from sginit_ros.data.ros_types import stamp_to_ns
     from sginit_ros.pipeline import build_vo, set_engine_threads
+    from sginit_ros.ros.allocator import release_free_memory
     from sginit_ros.ros.convert import camera_info_to_K, image_from_msg
     from sginit_ros.ros.outputs import OutputPublisher
     from sginit_ros.ros.params import declare_config
@@ -142,8 +143,6 @@ def _make_node_class():
             self.create_service(Trigger, "~/save_trajectory", self._srv_save)
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self.create_timer(1.0, self._publish_diagnostics)
-            from sginit_ros.ros.allocator import release_free_memory
-
             # freed frame buffers stay in glibc's heap holes otherwise: RSS crept up in long runs
             self.create_timer(MEMORY_TRIM_PERIOD_S, release_free_memory)
             self.worker.start()
@@ -234,10 +233,7 @@ def _make_node_class():
                 response.success, response.message = False, str(exc)
             return response
 
-        def save_trajectory(self) -> list[str]:
-            return self._save(self.worker.call(lambda vo: vo.finish(), timeout=SERVICE_TIMEOUT_S))
-
-        def _save(self, traj) -> list[str]:
+        def _write_trajectory(self, traj) -> list[str]:
             if len(traj.stamps_ns) == 0:
                 return []
             return save_trajectory_files(traj, self.cfg.output.trajectory_dir)
@@ -245,7 +241,7 @@ def _make_node_class():
         async def _srv_save(self, request, response):
             try:
                 traj = await _worker_result(self.worker.call_soon(lambda vo: vo.finish()), SERVICE_TIMEOUT_S)
-                files = self._save(traj)
+                files = self._write_trajectory(traj)
                 response.success = bool(files)
                 response.message = " ".join(files) if files else "no frames tracked yet"
             except (TimeoutError, RuntimeError, OSError) as exc:
@@ -286,9 +282,8 @@ def _make_node_class():
                 vo = self.worker.vo
                 if getattr(vo, "background_mapping", False) and vo.map_pending():  # (set by the worker)
                     self.outputs.publish_map(vo)  # the last keyframes' Path and depth
-                traj = vo.finish()
-                if len(traj.stamps_ns):
-                    files = save_trajectory_files(traj, self.cfg.output.trajectory_dir)
+                files = self._write_trajectory(vo.finish())
+                if files:
                     self.get_logger().info(f"trajectory written: {' '.join(files)}")
             finally:
                 if self.recorder is not None:

@@ -113,13 +113,6 @@ class VoWorker:
             raise RuntimeError("the VO worker is not running")
         return future
 
-    def call(self, fn: Callable, timeout: float = 30.0):
-        """Run fn(vo) on the worker thread between two frames and return its result."""
-        try:
-            return self.call_soon(fn).result(timeout)
-        except concurrent.futures.TimeoutError:
-            raise TimeoutError(f"the VO worker did not answer within {timeout:.0f} s") from None
-
     def reset_soon(self, reason: str) -> concurrent.futures.Future:
         return self.call_soon(lambda vo: self._reset(reason))
 
