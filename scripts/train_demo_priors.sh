@@ -7,23 +7,31 @@
 #   takes the DepthNet's scale): 200 steps, then one more epoch (495 steps) from there; about
 #   1.2 s/step idle. The shipped file is the output of stage 2b.
 # Training seeds 100 and 101 of every preset; benchmarks use seeds 1-3 and the demo seed 9001, never these.
-# Usage: scripts/train_demo_priors.sh WORKDIR OUT.pt
+# GUIDANCE=none trains the same schedule without the simulated zero-shot guidance (the ablation's
+# unguided checkpoint): stage 1 learns from the photometric loss alone.
+# THREADS=N caps torch's threads (default: torch's own choice).
+# Usage: [GUIDANCE=none] [THREADS=N] scripts/train_demo_priors.sh WORKDIR OUT.pt
 set -euo pipefail
 work=${1:?work folder}; out=${2:?output checkpoint}
 sginit=${SGINIT:-sginit}
+guidance=${GUIDANCE:-simulated}
+threads=(); [ -n "${THREADS:-}" ] && threads=(--threads "$THREADS")
+case $guidance in simulated|none) ;; *) echo "GUIDANCE must be simulated or none, not $guidance" >&2; exit 2;; esac
 inputs=(); guides=()
 for preset in urban turns fast dynamic lowtexture; do
   for seed in 100 101; do
     d=$work/train/${preset}_${seed}; z=$work/zs2/${preset}_${seed}
     [ -d "$d" ] || $sginit synth --out "$d" --preset $preset --seed $seed --frames 200 --size 96x320 >/dev/null
-    [ -d "$z" ] || $sginit zero-shot-sim --input "$d" --out "$z" --seed 7 >/dev/null
+    [ "$guidance" = none ] || [ -d "$z" ] || $sginit zero-shot-sim --input "$d" --out "$z" --seed 7 >/dev/null
     inputs+=("$d"); guides+=("$z")
   done
 done
+guide_args=(--zero-shot "${guides[@]}" --si-weight 0.5)
+[ "$guidance" = none ] && guide_args=()
 stage1=$work/stage1.pt; stage2a=$work/stage2a.pt
-$sginit train --input "${inputs[@]}" --zero-shot "${guides[@]}" --size 96x320 --batch 4 \
-  --epochs 4 --lr 1e-4 --si-weight 0.5 --seed 0 --half --out "$stage1"
+$sginit train --input "${inputs[@]}" "${guide_args[@]}" --size 96x320 --batch 4 \
+  --epochs 4 --lr 1e-4 --seed 0 --half "${threads[@]}" --out "$stage1"
 $sginit train --input "${inputs[@]}" --size 96x320 --batch 4 --lr 1e-4 --epochs 1 --max-steps 200 \
-  --init-from "$stage1" --freeze-depth --new-pose --seed 0 --out "$stage2a"
+  --init-from "$stage1" --freeze-depth --new-pose --seed 0 "${threads[@]}" --out "$stage2a"
 $sginit train --input "${inputs[@]}" --size 96x320 --batch 4 --lr 1e-4 --epochs 1 \
-  --init-from "$stage2a" --freeze-depth --seed 1 --half --out "$out"
+  --init-from "$stage2a" --freeze-depth --seed 1 --half "${threads[@]}" --out "$out"

@@ -37,6 +37,17 @@ SUITES = {
 }
 
 
+def with_modes(suite: Suite, modes) -> Suite:
+    """The suite restricted to `modes` (in INIT_MODES' order; empty or None: unchanged), e.g.
+    to add one checkpoint's rows to a table without rerunning the prior-free modes."""
+    if not modes:
+        return suite
+    unknown = sorted(set(modes) - set(INIT_MODES))
+    if unknown:
+        raise DataError(f"unknown init mode(s) {', '.join(unknown)}; choose from {', '.join(INIT_MODES)}")
+    return replace(suite, modes=tuple(m for m in INIT_MODES if m in set(modes)))
+
+
 class _Frames:
     """A rendered drive held in memory with its ground truth."""
 

@@ -200,6 +200,7 @@ def _cmd_demo(args) -> int:
 # --------------------------------------------------------------------- bench
 def _add_bench(sub):
     from sginit_ros.ablation import SUITES
+    from sginit_ros.config import INIT_MODES
 
     p = sub.add_parser("bench", help="the ablation: every init mode on held-out drives (paper Tables I, IV, V)",
                        description="Run each init mode of a suite on held-out synthetic drives (seeds 1-3; the "
@@ -212,6 +213,8 @@ def _add_bench(sub):
     p.add_argument("--suite", choices=sorted(SUITES), default="quick")
     p.add_argument("--priors", nargs="*", default=[], metavar="LABEL=CKPT",
                    help="checkpoints to compare, e.g. guided=a.pt unguided=b.pt (a bare path is labelled 'priors')")
+    p.add_argument("--modes", nargs="+", default=None, choices=INIT_MODES, metavar="MODE",
+                   help="run only these init modes (default: the suite's); one of " + ", ".join(INIT_MODES))
     p.add_argument("--kitti", type=Path, default=None, help="kitti_seq_a folder (default: ../shared/data/kitti_seq_a)")
     p.add_argument("--config", type=Path, default=None, help="YAML configuration for every run")
     p.add_argument("--out", type=Path, default=None, help="folder for rows.json and table.md (must not exist)")
@@ -237,10 +240,11 @@ def _cmd_bench(args) -> int:
             (args.out / "rows.json").write_text(json.dumps(rows, indent=2))
             (args.out / "table.md").write_text(ablation.markdown_table(ablation.summarise(rows)))
 
-    rows = ablation.run_suite(ablation.SUITES[args.suite], priors, cfg, progress=lambda m: print(m, file=sys.stderr),
+    suite = ablation.with_modes(ablation.SUITES[args.suite], args.modes)
+    rows = ablation.run_suite(suite, priors, cfg, progress=lambda m: print(m, file=sys.stderr),
                               on_row=save)
     summary = ablation.summarise(rows)
-    print(json.dumps({"suite": args.suite, "priors": priors, "summary": summary, "runs": rows}, indent=2))
+    print(json.dumps({"suite": args.suite, "modes": list(suite.modes), "priors": priors, "summary": summary, "runs": rows}, indent=2))
     return 0
 
 

@@ -17,7 +17,8 @@ def test_suite_runs_each_mode_once_per_checkpoint_and_summarises(tmp_path):
     suite = ablation.Suite(("urban",), (1,), 10, ("default", "posenet_only"), False)
     seen = []
     rows = ablation.run_suite(suite, {"a": str(ckpt), "b": str(ckpt)}, cfg, on_row=lambda rs: seen.append(len(rs)))
-    assert seen == [1, 2, 3]  # the rows so far after every run    assert [(r["mode"], r["priors"]) for r in rows] == [("default", "-"), ("posenet_only", "a"), ("posenet_only", "b")]
+    assert seen == [1, 2, 3]  # the rows so far after every run
+    assert [(r["mode"], r["priors"]) for r in rows] == [("default", "-"), ("posenet_only", "a"), ("posenet_only", "b")]
     assert rows[1]["ate_sim3"] == rows[2]["ate_sim3"]  # same checkpoint, same drive: same result
     for r in rows:
         assert r["failed"] == (r["ate_sim3_pct"] > ablation.FAILURE_PCT or r["lost_frames"] > 0) and r["fps"] > 0
@@ -32,3 +33,20 @@ def test_summary_takes_medians_and_counts_failures():
              "failed": p > 5, "fps": 10.0, "lost_frames": 0} for s, a, p in ((1, 1.0, 2.0), (2, 3.0, 9.0), (3, 2.0, 4.0))]
     (s,) = ablation.summarise(rows)
     assert s["ate_sim3"] == 2.0 and s["ate_sim3_pct"] == 4.0 and s["failures"] == 1 and s["runs"] == 3
+
+
+def test_with_modes_keeps_the_suites_order_and_rejects_unknown_modes():
+    paper = ablation.SUITES["paper"]
+    assert ablation.with_modes(paper, ["sginit", "default"]).modes == ("default", "sginit")
+    assert ablation.with_modes(paper, None) is paper
+    with pytest.raises(DataError, match="unknown init mode"):
+        ablation.with_modes(paper, ["sginit", "droid"])
+
+
+def test_bench_cli_takes_modes():
+    from sginit_ros.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "--suite", "paper", "--modes", "sginit", "depth_only"])
+    assert args.modes == ["sginit", "depth_only"]
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["bench", "--modes", "droid"])
