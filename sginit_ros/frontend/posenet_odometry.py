@@ -33,6 +33,10 @@ class PoseNetOdometry:
         self._indices.append(frame.index)
         return TrackResult(frame.index, frame.stamp_ns, self._pose.copy(), len(self._poses) == 1, Status.TRACKING)
 
+    def refine_globally(self):
+        """No bundle adjustment here, so nothing to refine (VisualOdometry's final global BA)."""
+        return None
+
     def finish(self) -> Trajectory:
         n = len(self._poses)
         return Trajectory(np.array(self._stamps, dtype=np.int64),

@@ -69,6 +69,15 @@ def test_posenet_only_chains_every_frame(priors):
     assert np.allclose(np.linalg.inv(poses[1]) @ poses[2], step, atol=1e-5)
 
 
+def test_run_vo_takes_posenet_only(priors):
+    # `sginit run --init posenet_only` once stopped at the final global BA step, which this mode lacks
+    from sginit_ros.pipeline import run_vo
+
+    src = SyntheticSource("urban", frames=4, seed=7, size=(96, 320))
+    odo, traj, timing, statuses = run_vo(src, _cfg("posenet_only"), vo=build_vo(_cfg("posenet_only"), priors))
+    assert traj.T_world_cam.shape == (4, 4, 4) and timing["frames"] == 4 and statuses == {"tracking": 4}
+
+
 def test_sginit_motion_filter_starts_from_the_prior_induced_flow(priors):
     src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
     vo = build_vo(_cfg("sginit"), priors)
