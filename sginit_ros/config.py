@@ -72,6 +72,9 @@ class FrontendConfig:
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
     two_view_rotation: bool = True  # with a PoseNet pose: take its rotation from the essential matrix instead
     # (PoseNet's rotation is not learned on a CPU budget; see docs/RESULTS.md)
+    warmup_flow_guess: bool = False  # the motion filter starts from the priors' induced flow in the warm-up too
+    warmup_depth_scale: bool = False  # with DepthNet's depths: rescale the warm-up's translations to them
+    # (motion-only steps against each keyframe's depth prior; see VisualOdometry._warmup_poses_to_depth_scale)
     depth_prior_weight: float = 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's
     # (sginit modes; 0 = off). It also ties the map's scale to the priors' scale.
 

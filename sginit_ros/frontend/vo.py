@@ -31,7 +31,10 @@ from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.two_view import relative_pose_from_flow
 from sginit_ros.geometry.camera import scale_intrinsics
 from sginit_ros.geometry.lie import se3_interpolate, se3_inv, se3_orthonormalize
-from sginit_ros.geometry.projective import frame_distance, pixel_grid, project_edges
+from sginit_ros.geometry.projective import frame_distance, induced_flow, pixel_grid, project_edges
+
+# Step-length factors the warm-up tries against the depth prior (geometric, 0.25x to 4x).
+STEP_SEARCH_FACTORS = np.geomspace(0.25, 4.0, 33)
 
 
 class Status(str, Enum):
@@ -138,6 +141,7 @@ class VisualOdometry:
         self._next_id = 0
         self.lost_count = 0
         self.removed_keyframes = 0
+        self.warmup_scale_factor: float | None = None  # what _warmup_poses_to_depth_scale applied
         self._last_pose = np.eye(4)
         self._mf_flow, self._mf_count = None, 0
         self._just_lost = False
@@ -207,7 +211,8 @@ class VisualOdometry:
         if self._mf_flow is not None:
             n = self._mf_count
             init = np.ascontiguousarray(self._mf_flow * ((n + 1) / n), dtype=np.float32)
-        elif self.initialized and hasattr(self.initializer, "flow_guess"):
+        elif hasattr(self.initializer, "flow_guess") and (self.initialized or (
+                self.cfg.warmup_flow_guess and last.prior_disp is not None)):
             # the priors' motion and depth give the first frame after a keyframe a start
             # too, so large motion is not under-read by DIS from zero
             guess = self.initializer.flow_guess(last, [self.keyframes[k] for k in self.active], self.K_ba)
@@ -469,6 +474,8 @@ class VisualOdometry:
         pending, self._pending = self._pending, []
         warmup = not self.initialized
         if warmup:
+            if self.cfg.warmup_depth_scale:
+                self._warmup_poses_to_depth_scale()
             r = self.cfg.init_edge_radius
             ids = self.active
             self.edges = [(a, b) for n, a in enumerate(ids) for m, b in enumerate(ids)
@@ -587,6 +594,46 @@ class VisualOdometry:
         del self.keyframes[r.id]
         self.removed_keyframes += 1
 
+    def _warmup_poses_to_depth_scale(self) -> float | None:
+        """Give the warm-up's translations the depth prior's scale. PoseNet reads speed poorly
+        (on `fast` its steps are 2.3x short against DepthNet's depth) and the two-view guess
+        only continues a step length, so the warm-up's depths and poses start in two scales,
+        which the BA settles by shrinking the map. Flow cannot tell: DIS started from the
+        short step's induced flow stays near it. So each warm-up step's length is searched
+        along its direction for the smallest photometric error of the previous keyframe
+        warped with its DepthNet depth; the median of the best factors rescales every step.
+        Returns the factor, or None when the priors gave no depth."""
+        kfs = [self.keyframes[k] for k in self.active]
+        if len(kfs) < 2 or any(kf.prior_disp is None for kf in kfs[:-1]):
+            return None
+        best = [f for f in (self._best_step_factor(a, b) for a, b in zip(kfs[:-1], kfs[1:])) if f is not None]
+        if not best:
+            return None
+        factor = float(np.median(best))
+        steps = [b.G @ se3_inv(a.G) for a, b in zip(kfs[:-1], kfs[1:])]  # T_b_a, before any change
+        for a, b, T in zip(kfs[:-1], kfs[1:], steps):
+            T = T.clone()
+            T[:3, 3] *= factor
+            b.G = T @ a.G
+        self.warmup_scale_factor = factor
+        return factor
+
+    def _best_step_factor(self, a: Keyframe, b: Keyframe) -> float | None:
+        """The factor on b's translation from a (0.25x-4x) whose induced flow, with a's
+        depth, best explains image b (median grey-level error), or None without motion."""
+        T = b.G @ se3_inv(a.G)
+        if float(torch.linalg.norm(T[:3, 3])) < 1e-9:
+            return None
+        errors = []
+        for f in STEP_SEARCH_FACTORS:
+            Tf = T.clone()
+            Tf[:3, 3] *= f
+            flow = induced_flow(a.G[None], (Tf @ a.G)[None], a.disp[None], self.K_ba)[0].numpy()
+            _, photo, inside = photometric_check(a.image, b.image, upsample_flow(flow, self.s, a.image.shape[:2]))
+            errors.append(float(np.median(photo[inside])) if inside.mean() > 0.2 else np.inf)
+        n = int(np.argmin(errors))
+        return float(STEP_SEARCH_FACTORS[n]) if np.isfinite(errors[n]) else None
+
     def _prior_stack(self, ids: list[int]) -> torch.Tensor | None:
         """(N, h, w) prior inverse depths of the window, NaN (no pull) where a keyframe has none."""
         priors = [self.keyframes[k].disp_prior for k in ids]
@@ -636,12 +683,14 @@ class VisualOdometry:
             flow = step if flow is None else compose_flows(flow, step)
         return flow if a < b else invert_flow(flow)
 
-    def _motion_only(self, kf: Keyframe, xy: np.ndarray, photo: np.ndarray, inside: np.ndarray) -> np.ndarray:
-        """Pose of a non-keyframe from the motion-filter flow against its keyframe
-        (xy, photo, inside: that flow's photometric_check)."""
+    def _motion_only(self, kf: Keyframe, xy: np.ndarray, photo: np.ndarray, inside: np.ndarray,
+                     T_start: np.ndarray | None = None) -> np.ndarray:
+        """Pose T_kf_cam of a frame from the motion-filter flow against its keyframe
+        (xy, photo, inside: that flow's photometric_check), from T_start (default: no motion)."""
         conf = (np.exp(-(photo / self.cfg.photo_sigma) ** 2) * inside).astype(np.float32)
         target, weight = pool_to_grid(xy, conf, self.s)
-        G = torch.stack([kf.G, kf.G.clone()])
+        G0 = kf.G.clone() if T_start is None else se3_inv(torch.from_numpy(T_start)) @ kf.G
+        G = torch.stack([kf.G, G0])
         disp = torch.stack([kf.disp, kf.disp])
         tw = torch.from_numpy(weight).double()[None]
         G, _, _ = dense_ba(G, disp, self.K_ba, torch.tensor([0]), torch.tensor([1]),

@@ -202,3 +202,53 @@ def test_a_mapping_run_planned_before_a_reset_is_dropped(urban):
     vo.reset()
     vo._apply_mapping(job, *result)  # (what a mapper thread would do after the reset)
     assert not vo.keyframes and not vo.initialized and not vo.has_pending
+
+
+def _warmup_with_true_depth(src, step_scale: float):
+    """A VO holding src's first warm-up keyframes with their true inverse depth as the depth
+    prior and every step's translation multiplied by step_scale; plus the true steps."""
+    import cv2
+    from dataclasses import replace
+
+    vo = VisualOdometry(replace(SMALL, warmup_depth_scale=True))
+    for f in src:
+        vo.track(f)
+        if len(vo.active) == 4:
+            break
+    assert not vo.initialized
+    kfs = [vo.keyframes[k] for k in vo.active]
+    T_c0_w = np.linalg.inv(src.gt_poses[kfs[0].frame_index])
+    truth = [torch.from_numpy(np.linalg.inv(T_c0_w @ src.gt_poses[k.frame_index])) for k in kfs]  # world->cam
+    h, w = vo.grid_hw
+    for kf, G in zip(kfs, truth):
+        depth = src.depth(kf.frame_index)
+        inv = np.divide(1.0, depth, out=np.zeros_like(depth), where=depth > 0)  # (0: no surface)
+        inv = cv2.resize(inv.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+        kf.disp = kf.prior_disp = torch.from_numpy(inv).double()
+    kfs[0].G = truth[0].clone()
+    for a, b, Ga, Gb in zip(kfs[:-1], kfs[1:], truth[:-1], truth[1:]):
+        T = Gb @ torch.linalg.inv(Ga)
+        T[:3, 3] *= step_scale
+        b.G = T @ a.G
+    return vo, kfs, truth
+
+
+def test_warmup_steps_take_the_depth_priors_scale(urban):
+    # PoseNet's steps read short at speed: against the true depth, the warm-up's halved steps come back
+    vo, kfs, truth = _warmup_with_true_depth(urban, 0.5)
+    factor = vo._warmup_poses_to_depth_scale()
+    assert factor == vo.warmup_scale_factor and 1.8 < factor < 2.2
+    for a, b, Ga, Gb in zip(kfs[:-1], kfs[1:], truth[:-1], truth[1:]):
+        got = float(torch.linalg.norm((b.G @ torch.linalg.inv(a.G))[:3, 3]))
+        want = float(torch.linalg.norm((Gb @ torch.linalg.inv(Ga))[:3, 3]))
+        assert got == pytest.approx(want, rel=0.12)
+    # directions and rotations stay as they were
+    assert torch.allclose(kfs[-1].G[:3, :3], truth[-1][:3, :3], atol=1e-9)
+
+
+def test_warmup_scale_needs_a_depth_prior(urban):
+    vo, kfs, _ = _warmup_with_true_depth(urban, 0.5)
+    kfs[1].prior_disp = None
+    before = [kf.G.clone() for kf in kfs]
+    assert vo._warmup_poses_to_depth_scale() is None and vo.warmup_scale_factor is None
+    assert all(torch.equal(kf.G, G) for kf, G in zip(kfs, before))
