@@ -48,9 +48,11 @@ vo_node:
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
       two_view_rotation: true  # with a PoseNet pose: its rotation from the essential matrix instead
+      # these three act only where DepthNet gave a keyframe its depth (sginit, depth_only, warm-up of sginit_warmup_only);
+      # off: together they helped on turns but failed on lowtexture and kitti_seq_a (docs/RESULTS.md, seventh stop)
       warmup_flow_guess: false  # the motion filter starts from the priors' induced flow in the warm-up too
-      warmup_depth_scale: false  # with DepthNet's depths: rescale the warm-up's translations to them (motion-only steps against each keyframe's depth prior)
-      depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (sginit modes; 0 = off)
+      warmup_depth_scale: false  # rescale the warm-up's translations to DepthNet's depth (photometric step-length search)
+      depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (0 = off)
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (sginit modes)

@@ -72,11 +72,15 @@ class FrontendConfig:
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
     two_view_rotation: bool = True  # with a PoseNet pose: take its rotation from the essential matrix instead
     # (PoseNet's rotation is not learned on a CPU budget; see docs/RESULTS.md)
+    # The three below act only where DepthNet gave a keyframe its depth (sginit, depth_only, and the
+    # warm-up of sginit_warmup_only); off by default: together they lowered sginit's median on turns seeds
+    # 1-5 to 0.39% of the path (default 1.31%) but failed where DepthNet is wrong (lowtexture, kitti_seq_a).
+    # docs/RESULTS.md, seventh stop.
     warmup_flow_guess: bool = False  # the motion filter starts from the priors' induced flow in the warm-up too
-    warmup_depth_scale: bool = False  # with DepthNet's depths: rescale the warm-up's translations to them
-    # (motion-only steps against each keyframe's depth prior; see VisualOdometry._warmup_poses_to_depth_scale)
+    warmup_depth_scale: bool = False  # rescale the warm-up's translations to DepthNet's depth (photometric
+    # step-length search; PoseNet's steps read 2.3x short on `fast`)
     depth_prior_weight: float = 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's
-    # (sginit modes; 0 = off). It also ties the map's scale to the priors' scale.
+    # (0 = off); it ties the map's scale to the priors' and bakes DepthNet's errors in
 
 
 # default: DROID's (constant depth, last pose); default_cv: constant velocity; sginit: priors for

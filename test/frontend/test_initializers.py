@@ -91,6 +91,19 @@ def test_sginit_motion_filter_starts_from_the_prior_induced_flow(priors):
     assert original(history[-1], history, vo.K_ba).shape == (*vo.grid_hw, 2)
 
 
+@pytest.mark.parametrize("in_warmup", [False, True])
+def test_warmup_flow_guess_asks_the_priors_before_the_map_is_initialised(priors, in_warmup):
+    src = SyntheticSource("urban", frames=6, seed=7, size=(96, 320))
+    cfg = from_flat({"frontend.warmup_flow_guess": in_warmup}, base=_cfg("sginit"))
+    vo = build_vo(cfg, priors)
+    calls = []
+    original = vo.initializer.flow_guess
+    vo.initializer.flow_guess = lambda *a: calls.append(vo.initialized) or original(*a)
+    for f in src:
+        vo.track(f)
+    assert bool(calls) == in_warmup and not any(calls)  # (only warm-up calls in 6 frames)
+
+
 def test_depth_prior_residual_pulls_keyframe_depth_towards_depthnet(priors):
     src = list(SyntheticSource("urban", frames=14, seed=7, size=(96, 320)))
 
