@@ -25,6 +25,8 @@ from sginit_ros.priors.losses import (edge_aware_smoothness, min_reprojection_lo
                                      rotation_loss, scale_invariant_log_loss)
 from sginit_ros.priors.reprojection import warp_source
 
+PROGRESS_EVERY = 50  # steps between progress lines when there is no terminal for the bar
+
 
 @dataclass
 class TrainConfig:
@@ -252,6 +254,7 @@ def train(cfg: TrainConfig, log=print, sources: list | None = None) -> dict:
         bar = tqdm(total=total_steps, initial=min(step, total_steps), desc="train", unit="step", file=sys.stderr,
                    dynamic_ncols=True, disable=None)
     history = []
+    first_step = step  # (resumed runs start past 0)
     t0 = time.time()
     epoch = epoch0
     try:
@@ -283,6 +286,10 @@ def train(cfg: TrainConfig, log=print, sources: list | None = None) -> dict:
                     _append_csv(csv_path, row)
                     bar.update(1)
                     bar.set_postfix(loss=f"{row['loss']:.4f}", photo=f"{row['photo']:.4f}")
+                    if bar.disable and (step % PROGRESS_EVERY == 0 or step == total_steps):
+                        # (no terminal, no bar: a log or nohup run still shows how far it got)
+                        log(f"step {step}/{total_steps} loss {row['loss']:.4f} photo {row['photo']:.4f} "
+                            f"{row['seconds'] / (step - first_step):.2f} s/step")
             epoch += 1
             if rank == 0 and (cfg.checkpoint_every_epoch or step >= total_steps):
                 _save(ckpt, model, optim, cfg, epoch, step)

@@ -96,6 +96,8 @@ def test_ddp_two_cpu_processes_agree_on_weights(tiny_synth, tmp_path):
     assert set(sums) == {"0", "1"}, proc.stderr[-2000:]
     assert sums["0"] == sums["1"]
     assert load_checkpoint(out).meta.step == 3
+    # no terminal, so no progress bar: rank 0 logs the last step instead (and every PROGRESS_EVERY)
+    assert re.search(r"step 3/3 loss \S+ photo \S+ \S+ s/step", proc.stdout + proc.stderr), proc.stdout[-2000:]
 
 
 def test_flip_mirrors_images_intrinsics_and_pseudo_depth_together():
