@@ -606,11 +606,12 @@ class VisualOdometry:
         kfs = [self.keyframes[k] for k in self.active]
         if len(kfs) < 2 or any(kf.prior_disp is None for kf in kfs[:-1]):
             return None
-        best = [f for f in (self._best_step_factor(a, b) for a, b in zip(kfs[:-1], kfs[1:])) if f is not None]
+        steps = [b.G @ se3_inv(a.G) for a, b in zip(kfs[:-1], kfs[1:])]  # T_b_a, before any change
+        best = [f for f in (self._best_step_factor(a, b, T) for a, b, T in zip(kfs[:-1], kfs[1:], steps))
+                if f is not None]
         if not best:
             return None
         factor = float(np.median(best))
-        steps = [b.G @ se3_inv(a.G) for a, b in zip(kfs[:-1], kfs[1:])]  # T_b_a, before any change
         for a, b, T in zip(kfs[:-1], kfs[1:], steps):
             T = T.clone()
             T[:3, 3] *= factor
@@ -618,10 +619,9 @@ class VisualOdometry:
         self.warmup_scale_factor = factor
         return factor
 
-    def _best_step_factor(self, a: Keyframe, b: Keyframe) -> float | None:
-        """The factor on b's translation from a (0.25x-4x) whose induced flow, with a's
-        depth, best explains image b (median grey-level error), or None without motion."""
-        T = b.G @ se3_inv(a.G)
+    def _best_step_factor(self, a: Keyframe, b: Keyframe, T: torch.Tensor) -> float | None:
+        """The factor on the translation of T (T_b_a, b's pose from a; 0.25x-4x) whose induced
+        flow, with a's depth, best explains image b (median grey-level error), or None without motion."""
         if float(torch.linalg.norm(T[:3, 3])) < 1e-9:
             return None
         errors = []
@@ -683,14 +683,12 @@ class VisualOdometry:
             flow = step if flow is None else compose_flows(flow, step)
         return flow if a < b else invert_flow(flow)
 
-    def _motion_only(self, kf: Keyframe, xy: np.ndarray, photo: np.ndarray, inside: np.ndarray,
-                     T_start: np.ndarray | None = None) -> np.ndarray:
-        """Pose T_kf_cam of a frame from the motion-filter flow against its keyframe
-        (xy, photo, inside: that flow's photometric_check), from T_start (default: no motion)."""
+    def _motion_only(self, kf: Keyframe, xy: np.ndarray, photo: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        """Pose of a non-keyframe from the motion-filter flow against its keyframe
+        (xy, photo, inside: that flow's photometric_check)."""
         conf = (np.exp(-(photo / self.cfg.photo_sigma) ** 2) * inside).astype(np.float32)
         target, weight = pool_to_grid(xy, conf, self.s)
-        G0 = kf.G.clone() if T_start is None else se3_inv(torch.from_numpy(T_start)) @ kf.G
-        G = torch.stack([kf.G, G0])
+        G = torch.stack([kf.G, kf.G.clone()])
         disp = torch.stack([kf.disp, kf.disp])
         tw = torch.from_numpy(weight).double()[None]
         G, _, _ = dense_ba(G, disp, self.K_ba, torch.tensor([0]), torch.tensor([1]),
