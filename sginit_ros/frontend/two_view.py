@@ -1,5 +1,5 @@
 """Relative pose of two frames from a dense flow field: the essential matrix
-(5-point RANSAC) on a grid of flow correspondences that pass a photometric
+(5-point, OpenCV's USAC) on a grid of flow correspondences that pass a photometric
 check. A classical starting pose for a new keyframe, before bundle
 adjustment: with a flat initial depth, rotation otherwise absorbs part of the
 translation (the depth/rotation ambiguity) and the optimisation settles in a
@@ -27,7 +27,10 @@ def relative_pose_from_flow(xy: np.ndarray, photo: np.ndarray, inside: np.ndarra
     if len(src) < min_inliers or np.median(np.linalg.norm(dst - src, axis=1)) < min_parallax:
         return None
     try:
-        E, mask = cv2.findEssentialMat(src, dst, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)
+        # USAC, not plain RANSAC: its local optimisation refits the model to the inliers.
+        # On the engine's keyframe pairs (fast 1, turns 1, kitti_seq_a) it halved the median
+        # rotation and direction errors and was 2-4x faster (docs/RESULTS.md, eighth stop).
+        E, mask = cv2.findEssentialMat(src, dst, K, method=cv2.USAC_DEFAULT, prob=0.999, threshold=1.0)
         if E is None or E.shape != (3, 3):
             return None
         inliers, R, t, _ = cv2.recoverPose(E, src, dst, K, mask=mask)

@@ -1,6 +1,6 @@
 """Label-free rotation targets for PoseNet from classical two-view geometry: DIS
 flow between consecutive training frames, then the essential matrix (5-point
-RANSAC). PoseNet's photometric loss alone leaves the rotation output at its
+USAC). PoseNet's photometric loss alone leaves the rotation output at its
 initial ~0 on a CPU budget (measured: 0.04 deg/frame on turns of 4.5 deg/frame
 after 700 steps, while the translation direction was learned to cos 0.999)."""
 from __future__ import annotations

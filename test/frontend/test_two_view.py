@@ -1,0 +1,51 @@
+import numpy as np
+
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.frontend.dis_operator import full_grid
+from sginit_ros.frontend.two_view import relative_pose_from_flow
+from sginit_ros.priors.pose_eval import rotation_angle_deg
+
+
+def _true_flow(depth, K, T_b_a):
+    """Where every pixel of frame a lands in frame b, from its true depth and motion."""
+    h, w = depth.shape
+    uv = full_grid(h, w).reshape(-1, 2).astype(np.float64)
+    rays = np.linalg.solve(K, np.c_[uv, np.ones(len(uv))].T)
+    P = T_b_a[:3, :3] @ (rays * depth.reshape(1, -1)) + T_b_a[:3, 3:]
+    xy = (K @ P)[:2] / P[2]
+    return xy.T.reshape(h, w, 2).astype(np.float32)
+
+
+def test_pose_from_a_noisy_flow_with_many_outliers_matches_the_true_motion():
+    src = SyntheticSource("turns", frames=8, seed=3, size=(192, 640))
+    a, b = 2, 5  # a keyframe-sized gap on a turning drive
+    K = src[a].K
+    T_b_a = np.linalg.inv(src.gt_poses[b]) @ src.gt_poses[a]
+    xy = _true_flow(src.depth(a), K, T_b_a)
+    rng = np.random.default_rng(0)
+    xy += rng.normal(0, 0.3, xy.shape).astype(np.float32)
+    wrong = rng.random(xy.shape[:2]) < 0.4  # 40% confidently wrong matches (the photometric check passes them)
+    xy[wrong] += rng.uniform(-15, 15, (int(wrong.sum()), 2)).astype(np.float32)
+    h, w = xy.shape[:2]
+    inside = (xy[..., 0] >= 0) & (xy[..., 0] <= w - 1) & (xy[..., 1] >= 0) & (xy[..., 1] <= h - 1)
+    found = relative_pose_from_flow(xy, np.zeros((h, w), np.float32), inside, K)
+    assert found is not None
+    T, inliers = found
+    assert inliers > 500
+    # (the inliers' least-squares refinement matters: plain RANSAC, the best minimal sample's
+    # model, was 0.07-0.19 deg and 0.4-0.8 deg off here over four noise seeds; USAC 0.006-0.03 and 0.02-0.13)
+    assert rotation_angle_deg(T_b_a[:3, :3].T @ T[:3, :3]) < 0.05 < 0.01 * rotation_angle_deg(T_b_a[:3, :3])
+    t_true = T_b_a[:3, 3] / np.linalg.norm(T_b_a[:3, 3])
+    assert np.degrees(np.arccos(np.clip(t_true @ T[:3, 3], -1, 1))) < 0.3
+
+
+def test_no_parallax_and_too_few_matches_give_no_pose():
+    h, w = 96, 320
+    K = np.array([[185.6, 0, 160], [0, 184.3, 48], [0, 0, 1]])
+    still = full_grid(h, w).copy()
+    ok = np.ones((h, w), bool)
+    assert relative_pose_from_flow(still, np.zeros((h, w), np.float32), ok, K) is None
+    moved = still + np.float32([5, 0])
+    few = np.zeros((h, w), bool)
+    few[:8, :8] = True  # one stride-8 sample
+    assert relative_pose_from_flow(moved, np.zeros((h, w), np.float32), few, K) is None
