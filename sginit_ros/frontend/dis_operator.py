@@ -1,7 +1,8 @@
 """The classical, weight-free update operator: OpenCV DIS optical flow between
 two keyframes, initialised with the flow the current estimate induces (the
-paper's initial flow guess), reduced to the BA grid, with confidence from
-forward-backward consistency and photometric error, zero out of view.
+paper's initial flow guess; by default DIS measures only the remainder, against
+the second image warped by that flow), reduced to the BA grid, with confidence
+from forward-backward consistency and photometric error, zero out of view.
 
 An `UpdateOperator` returns, for each edge (i, j), target coordinates in
 frame j on the BA grid and per-channel weights. A learned operator plugs in
@@ -38,6 +39,7 @@ class DisParams:
     photo_sigma: float = 12.0  # grey levels
     recompute_threshold: float = 0.25  # BA-grid pixels of change in the induced flow
     recompute_window: int = 0  # > 0: edges between older keyframes keep their flow (ids grow with time)
+    prewarp: bool = True  # DIS measures the residual after warping by the initial flow
 
 
 def make_dis(preset: str) -> cv2.DISOpticalFlow:
@@ -112,10 +114,24 @@ class DisFlowOperator:
         return [max(edge) < oldest_recent for edge in edges]
 
     def _pair(self, img_i, img_j, init_ij, init_ji):
-        f = self.dis.calc(img_i, img_j, np.ascontiguousarray(init_ij, dtype=np.float32))
-        b = self.dis.calc(img_j, img_i, np.ascontiguousarray(init_ji, dtype=np.float32))
+        f = self._flow(img_i, img_j, init_ij)
+        b = self._flow(img_j, img_i, init_ji)
         self.flow_calls += 2
         return self._reduce(img_i, img_j, f, b), self._reduce(img_j, img_i, b, f)
+
+    def _flow(self, img_a, img_b, init_ab):
+        """DIS flow a->b from an initial flow (never written to: OpenCV's calc overwrites its
+        flow argument in place, and callers pass cached flows)."""
+        init_ab = np.array(init_ab, dtype=np.float32, copy=True)
+        if not self.p.prewarp:
+            return self.dis.calc(img_a, img_b, init_ab)
+        # DIS matches translated 8x8 patches: under the zoom and shear of a large flow it reads
+        # the flow short even from the true start; b warped by the initial flow removes most of
+        # that deformation, and DIS measures the (small) remainder
+        xy = full_grid(*img_a.shape[:2]) + init_ab
+        warped = cv2.remap(img_b, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        residual = self.dis.calc(img_a, warped, np.zeros_like(init_ab))
+        return compose_flows(residual, init_ab)
 
     def _reduce(self, img_a, img_b, f_ab, f_ba):
         """Confidence of flow a->b and its reduction to the BA grid."""

@@ -128,7 +128,7 @@ class VisualOdometry:
     def _reset_state(self) -> None:
         self.operator = self._operator_arg or DisFlowOperator(
             self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma, self.cfg.flow_recompute_px,
-                               self.cfg.flow_recompute_window))
+                               self.cfg.flow_recompute_window, self.cfg.flow_prewarp))
         self.keyframes: dict[int, Keyframe] = {}
         self.active: list[int] = []
         self.edges: list[tuple[int, int]] = []

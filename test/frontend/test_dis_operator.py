@@ -1,10 +1,11 @@
-"""The DIS update operator's cache: which edges re-run DIS when the estimate moves."""
+"""The DIS update operator: its cache (which edges re-run DIS when the estimate moves) and its flow."""
 import cv2
 import numpy as np
 import pytest
 
 from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.frontend.dis_operator import DisFlowOperator, DisParams
+from sginit_ros.frontend.dis_operator import DisFlowOperator, DisParams, full_grid
+from test.frontend.true_flow import true_flow, visible
 
 EDGES = [(0, 1), (1, 0), (1, 2), (2, 1), (2, 3), (3, 2)]
 
@@ -27,3 +28,24 @@ def test_recompute_window_keeps_older_edges_cached(images, window, pairs_recompu
     for e, (i, j) in enumerate(EDGES):
         settled = window > 0 and max(i, j) < 2  # older than the newest two keyframes (2 and 3)
         assert np.array_equal(again[e], first[e]) == settled, (i, j)
+
+
+def test_prewarp_reads_large_flows_from_a_short_start_without_the_short_bias():
+    src = SyntheticSource("urban", frames=16, seed=1, size=(192, 640))
+    a, b = 10, 14  # four frames apart: flows of 10-80 px, zoomed and sheared patches
+    grey = [cv2.cvtColor(src[i].image, cv2.COLOR_RGB2GRAY) for i in (a, b)]
+    xy = true_flow(src.depth(a), src.K, np.linalg.inv(src.gt_poses[b]) @ src.gt_poses[a])
+    truth = xy - full_grid(192, 640)
+    mask = visible(src, a, b, xy) & (cv2.cornerMinEigenVal(grey[0], 7, 3) > 1e-4)  # textured: flow is measurable
+    start = 0.95 * truth  # an estimate 5% short, as a shrinking map induces
+    kept = start.copy()
+    errors, along = {}, {}
+    for prewarp in (False, True):
+        flow = DisFlowOperator(8, DisParams(prewarp=prewarp))._flow(grey[0], grey[1], start)
+        errors[prewarp] = float(np.median(np.linalg.norm(flow - truth, axis=-1)[mask]))
+        big = mask & (np.linalg.norm(truth, axis=-1) > 20)  # along the true flow, where it is large
+        along[prewarp] = float(np.median((flow[big] * truth[big]).sum(-1) / (truth[big] ** 2).sum(-1)))
+    assert np.array_equal(start, kept)  # (OpenCV's calc writes into its flow argument: never the caller's)
+    # measured: median error 0.83 -> 0.27 px, along the flow 0.965 -> 0.997 of the true length
+    assert errors[True] < 0.4 < errors[False], errors
+    assert abs(along[True] - 1) < 0.01 and along[False] < 0.98, along

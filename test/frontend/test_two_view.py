@@ -4,16 +4,7 @@ from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.frontend.dis_operator import full_grid
 from sginit_ros.frontend.two_view import relative_pose_from_flow
 from sginit_ros.priors.pose_eval import rotation_angle_deg
-
-
-def _true_flow(depth, K, T_b_a):
-    """Where every pixel of frame a lands in frame b, from its true depth and motion."""
-    h, w = depth.shape
-    uv = full_grid(h, w).reshape(-1, 2).astype(np.float64)
-    rays = np.linalg.solve(K, np.c_[uv, np.ones(len(uv))].T)
-    P = T_b_a[:3, :3] @ (rays * depth.reshape(1, -1)) + T_b_a[:3, 3:]
-    xy = (K @ P)[:2] / P[2]
-    return xy.T.reshape(h, w, 2).astype(np.float32)
+from test.frontend.true_flow import true_flow
 
 
 def test_pose_from_a_noisy_flow_with_many_outliers_matches_the_true_motion():
@@ -21,7 +12,7 @@ def test_pose_from_a_noisy_flow_with_many_outliers_matches_the_true_motion():
     a, b = 2, 5  # a keyframe-sized gap on a turning drive
     K = src[a].K
     T_b_a = np.linalg.inv(src.gt_poses[b]) @ src.gt_poses[a]
-    xy = _true_flow(src.depth(a), K, T_b_a)
+    xy = true_flow(src.depth(a), K, T_b_a)
     rng = np.random.default_rng(0)
     xy += rng.normal(0, 0.3, xy.shape).astype(np.float32)
     wrong = rng.random(xy.shape[:2]) < 0.4  # 40% confidently wrong matches (the photometric check passes them)
