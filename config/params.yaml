@@ -36,7 +36,7 @@ vo_node:
       huber_px: 0.5          # Huber threshold of the BA flow residuals (BA-grid px; 0 = least squares)
       flow_preset: medium    # DIS preset of the update operator
       motion_filter_preset: ultrafast
-      flow_prewarp: true     # DIS measures the residual against the image warped by the estimate
+      flow_prewarp: true     # recomputed edges: DIS measures the residual against the image warped by the estimate
       fb_sigma: 0.5          # forward-backward consistency scale (px)
       photo_sigma: 12.0      # photometric error scale (grey levels)
       flow_recompute_px: 0.25  # recompute an edge's flow when its induced flow moved this much (BA px)

@@ -56,9 +56,10 @@ class FrontendConfig:
     # confidence misses consistent-but-wrong matches (least squares: fast seed 1 ATE† 5.5% -> 2.7%, kitti_seq_a 0.14 -> 0.07 m)
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
     motion_filter_preset: str = "ultrafast"
-    flow_prewarp: bool = True  # the update operator's DIS measures the residual flow against the image warped by
-    # the current estimate's induced flow: DIS reads large flows short even from the true start (synthetic pairs,
-    # 40-80 px: median error 3.1 -> 0.6 px); 16 drives: ATE† medians 2-3x lower, ~10% fewer frames/s (docs/RESULTS.md)
+    flow_prewarp: bool = True  # when the update operator recomputes an edge, DIS measures the residual flow against
+    # the image warped by the current estimate's induced flow (a first look runs plain DIS from its start): DIS reads
+    # large flows short even from the true start (urban pair 4 frames apart: median error 0.83 -> 0.27 px);
+    # 16 drives: ATE† medians 2-3x lower, ~10% fewer frames/s (docs/RESULTS.md)
     fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels
     photo_sigma: float = 12.0  # photometric error scale, grey levels
     flow_recompute_px: float = 0.25  # an edge's flow is recomputed when its induced flow moved this much (BA px)

@@ -1,7 +1,7 @@
 """The classical, weight-free update operator: OpenCV DIS optical flow between
 two keyframes, initialised with the flow the current estimate induces (the
-paper's initial flow guess; by default DIS measures only the remainder, against
-the second image warped by that flow), reduced to the BA grid, with confidence
+paper's initial flow guess; when an edge is recomputed, by default DIS measures
+only the remainder, against the second image warped by that flow), reduced to the BA grid, with confidence
 from forward-backward consistency and photometric error, zero out of view.
 
 An `UpdateOperator` returns, for each edge (i, j), target coordinates in
@@ -39,7 +39,7 @@ class DisParams:
     photo_sigma: float = 12.0  # grey levels
     recompute_threshold: float = 0.25  # BA-grid pixels of change in the induced flow
     recompute_window: int = 0  # > 0: edges between older keyframes keep their flow (ids grow with time)
-    prewarp: bool = True  # DIS measures the residual after warping by the initial flow
+    prewarp: bool = True  # a recomputed edge's DIS measures the residual after warping by the initial flow
 
 
 def make_dis(preset: str) -> cv2.DISOpticalFlow:
@@ -95,7 +95,11 @@ class DisFlowOperator:
                 # a first look at this edge: the estimate may be far off, the chained
                 # motion-filter flow is not (DIS from a poor start fails at large motion)
                 init_f, init_b = guess, invert_flow(guess)
-            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], init_f, init_b)
+            # A first look runs plain DIS from its start (the residual against an image warped by a
+            # start not yet checked did worse: 16 drives, docs/RESULTS.md); later looks, from the
+            # BA's own estimate, measure the residual against the warped image
+            prewarp = self.p.prewarp and (i, j) in self._cache
+            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], init_f, init_b, prewarp)
             self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
             targets[e], weights[e] = t_f, w_f
             done.add(e)
@@ -113,17 +117,17 @@ class DisFlowOperator:
         oldest_recent = ids[-self.p.recompute_window] if len(ids) >= self.p.recompute_window else ids[0]
         return [max(edge) < oldest_recent for edge in edges]
 
-    def _pair(self, img_i, img_j, init_ij, init_ji):
-        f = self._flow(img_i, img_j, init_ij)
-        b = self._flow(img_j, img_i, init_ji)
+    def _pair(self, img_i, img_j, init_ij, init_ji, prewarp):
+        f = self._flow(img_i, img_j, init_ij, prewarp)
+        b = self._flow(img_j, img_i, init_ji, prewarp)
         self.flow_calls += 2
         return self._reduce(img_i, img_j, f, b), self._reduce(img_j, img_i, b, f)
 
-    def _flow(self, img_a, img_b, init_ab):
+    def _flow(self, img_a, img_b, init_ab, prewarp):
         """DIS flow a->b from an initial flow (never written to: OpenCV's calc overwrites its
         flow argument in place, and callers pass cached flows)."""
         init_ab = np.array(init_ab, dtype=np.float32, copy=True)
-        if not self.p.prewarp:
+        if not prewarp:
             return self.dis.calc(img_a, img_b, init_ab)
         # DIS matches translated 8x8 patches: under the zoom and shear of a large flow it reads
         # the flow short even from the true start; b warped by the initial flow removes most of

@@ -41,7 +41,7 @@ def test_prewarp_reads_large_flows_from_a_short_start_without_the_short_bias():
     kept = start.copy()
     errors, along = {}, {}
     for prewarp in (False, True):
-        flow = DisFlowOperator(8, DisParams(prewarp=prewarp))._flow(grey[0], grey[1], start)
+        flow = DisFlowOperator(8, DisParams(prewarp=prewarp))._flow(grey[0], grey[1], start, prewarp)
         errors[prewarp] = float(np.median(np.linalg.norm(flow - truth, axis=-1)[mask]))
         big = mask & (np.linalg.norm(truth, axis=-1) > 20)  # along the true flow, where it is large
         along[prewarp] = float(np.median((flow[big] * truth[big]).sum(-1) / (truth[big] ** 2).sum(-1)))
@@ -49,3 +49,15 @@ def test_prewarp_reads_large_flows_from_a_short_start_without_the_short_bias():
     # measured: median error 0.83 -> 0.27 px, along the flow 0.965 -> 0.997 of the true length
     assert errors[True] < 0.4 < errors[False], errors
     assert abs(along[True] - 1) < 0.01 and along[False] < 0.98, along
+
+
+def test_first_look_runs_plain_dis_and_recomputes_measure_the_residual(images):
+    """A new edge's start is not yet checked: its first DIS is plain (warping by a poor start
+    did worse on the 16 drives); a recompute starts from the BA's estimate and prewarps."""
+    induced = np.zeros((len(EDGES), 12, 40, 2), np.float32)
+    ops = {prewarp: DisFlowOperator(8, DisParams(prewarp=prewarp)) for prewarp in (False, True)}
+    first = {p: op.targets(images, EDGES, induced)[0] for p, op in ops.items()}
+    assert np.array_equal(first[True], first[False])
+    moved = induced + 1.0
+    again = {p: op.targets(images, EDGES, moved)[0] for p, op in ops.items()}
+    assert not np.allclose(again[True], again[False], atol=1e-3)
