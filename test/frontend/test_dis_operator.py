@@ -54,7 +54,7 @@ def test_prewarp_reads_large_flows_from_a_short_start_without_the_short_bias():
 def test_first_look_runs_plain_dis_and_recomputes_measure_the_residual(images):
     """A new edge's start is not yet checked: its first DIS is plain (warping by a poor start
     did worse on the 16 drives); a recompute starts from the BA's estimate and prewarps."""
-    induced = np.zeros((len(EDGES), 12, 40, 2), np.float32)
+    induced = np.full((len(EDGES), 12, 40, 2), 0.5, np.float32)  # a start 4 px off: warping by it changes DIS
     ops = {prewarp: DisFlowOperator(8, DisParams(prewarp=prewarp)) for prewarp in (False, True)}
     first = {p: op.targets(images, EDGES, induced)[0] for p, op in ops.items()}
     assert np.array_equal(first[True], first[False])
