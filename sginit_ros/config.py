@@ -7,6 +7,7 @@ test keeps the two in agreement.
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -185,6 +186,9 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+_EXPONENT_ONLY = re.compile(r"[-+]?\d+[eE][-+]?\d+")  # a float without a dot: 1e-4, 5E3
+
+
 def _coerce(name: str, value: Any, hint: Any) -> Any:
     origin = typing.get_origin(hint)
     if origin is list:
@@ -203,6 +207,8 @@ def _coerce(name: str, value: Any, hint: Any) -> Any:
     if hint is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+        if isinstance(value, str) and _EXPONENT_ONLY.fullmatch(value.strip()):
+            return float(value)  # YAML 1.1 (PyYAML) reads 1e-4 as a string; YAML 1.2 and ROS 2 as a number
         raise ConfigError(f"{name}: expected a number, got {value!r}")
     if hint is str:
         if isinstance(value, str):

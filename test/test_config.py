@@ -40,6 +40,15 @@ def test_int_accepted_for_float():
     assert cfg.from_flat({"replay_rate": 1}).replay_rate == 1.0
 
 
+def test_exponent_without_dot_read_as_float(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("frontend:\n  huber_px: 1e-4\n  photo_sigma: 5E1\n")  # strings to PyYAML (YAML 1.1)
+    c = cfg.load_yaml(path)
+    assert (c.frontend.huber_px, c.frontend.photo_sigma) == (1e-4, 50.0)
+    with pytest.raises(cfg.ConfigError, match="huber_px"):
+        cfg.from_flat({"frontend.huber_px": "0.5"})  # a quoted number stays a string
+
+
 def test_range_checks():
     with pytest.raises(cfg.ConfigError, match="multiples"):
         cfg.from_flat({"frontend.image_height": 190})
