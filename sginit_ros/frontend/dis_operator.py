@@ -132,8 +132,7 @@ class DisFlowOperator:
         # DIS matches translated 8x8 patches: under the zoom and shear of a large flow it reads
         # the flow short even from the true start; b warped by the initial flow removes most of
         # that deformation, and DIS measures the (small) remainder
-        xy = full_grid(*img_a.shape[:2]) + init_ab
-        warped = cv2.remap(img_b, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        warped = sample_at(img_b, full_grid(*img_a.shape[:2]) + init_ab)
         residual = self.dis.calc(img_a, warped, np.zeros_like(init_ab))
         return compose_flows(residual, init_ab)
 
@@ -156,18 +155,19 @@ def full_grid(h: int, w: int) -> np.ndarray:
     return np.stack([u, v], -1)
 
 
+def sample_at(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """image (or flow) bilinearly sampled at the (h, w, 2) coordinates xy, edges replicated."""
+    return cv2.remap(image, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def compose_flows(f_ab: np.ndarray, f_bc: np.ndarray) -> np.ndarray:
     """Flow a->c from a->b and b->c (full resolution)."""
-    h, w = f_ab.shape[:2]
-    xy = full_grid(h, w) + f_ab
-    return f_ab + cv2.remap(f_bc, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return f_ab + sample_at(f_bc, full_grid(*f_ab.shape[:2]) + f_ab)
 
 
 def invert_flow(f_ab: np.ndarray) -> np.ndarray:
     """Approximate flow b->a: one fixed-point step of b(y) = -f(y + b(y))."""
-    h, w = f_ab.shape[:2]
-    xy = full_grid(h, w) - f_ab
-    return -cv2.remap(f_ab, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return -sample_at(f_ab, full_grid(*f_ab.shape[:2]) - f_ab)
 
 
 def photometric_check(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray):
@@ -175,8 +175,7 @@ def photometric_check(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray)
     h, w = img_a.shape[:2]
     xy = full_grid(h, w) + flow_ab
     mx, my = xy[..., 0], xy[..., 1]
-    warped = cv2.remap(img_b, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    photo = cv2.absdiff(warped, img_a).astype(np.float32)
+    photo = cv2.absdiff(sample_at(img_b, xy), img_a).astype(np.float32)
     inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
     return xy, photo, inside
 

@@ -36,7 +36,7 @@ def test_prewarp_reads_large_flows_from_a_short_start_without_the_short_bias():
     grey = [cv2.cvtColor(src[i].image, cv2.COLOR_RGB2GRAY) for i in (a, b)]
     xy = true_flow(src.depth(a), src.K, np.linalg.inv(src.gt_poses[b]) @ src.gt_poses[a])
     truth = xy - full_grid(192, 640)
-    mask = visible(src, a, b, xy) & (cv2.cornerMinEigenVal(grey[0], 7, 3) > 1e-4)  # textured: flow is measurable
+    mask = visible(src, a, b) & (cv2.cornerMinEigenVal(grey[0], 7, 3) > 1e-4)  # textured: flow is measurable
     start = 0.95 * truth  # an estimate 5% short, as a shrinking map induces
     kept = start.copy()
     errors, along = {}, {}
