@@ -36,6 +36,7 @@ def run(source, cfg) -> dict:
     return {"frames": len(traj.stamps_ns), "keyframes": int(traj.is_keyframe.sum()), "lost": vo.lost_count,
             "ate": round(err["ate"], 4), "ate_sim3": round(err["ate_sim3"], 4),
             "ate_sim3_pct": round(100 * err["ate_sim3"] / max(err["path_length_m"], 1e-9), 3),
+            "ate_sim3_true_step_lengths": round(err["ate_sim3_true_step_lengths"], 4),
             "path_m": round(err["path_length_m"], 1), "fps": round(len(traj.stamps_ns) / seconds, 2)}
 
 

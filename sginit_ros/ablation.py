@@ -7,7 +7,6 @@ VO's own speed (prior inference included), not the renderer's."""
 from __future__ import annotations
 
 import statistics
-import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -78,21 +77,21 @@ def _drives(suite: Suite, size: tuple[int, int], progress=None):
 
 
 def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
+    """One mode on one drive, run as `sginit run` runs it (final global BA included when
+    the config asks for it); fps counts the final optimisation too."""
     from sginit_ros.eval.trajectory_metrics import trajectory_errors
-    from sginit_ros.pipeline import build_vo
+    from sginit_ros.pipeline import build_vo, run_vo
 
-    vo = build_vo(cfg, priors)
-    t = time.perf_counter()
-    lost = 0
-    for frame in drive:
-        lost += vo.track(frame).status.value == "lost"
-    traj = vo.finish()
-    seconds = time.perf_counter() - t
+    vo, traj, timing, statuses = run_vo(drive, cfg, vo=build_vo(cfg, priors))
+    seconds = sum(timing["frame_ms"]) / 1000 + timing["finish_ms"] / 1000
+    lost = statuses.get("lost", 0)
     err = trajectory_errors(drive.gt_poses, traj.T_world_cam)
     pct = 100 * err["ate_sim3"] / max(err["path_length_m"], 1e-9)
     return {"ate": round(err["ate"], 4), "ate_sim3": round(err["ate_sim3"], 4), "ate_sim3_pct": round(pct, 3),
+            # what is left of ATE-dagger with the true step lengths: the rest is scale drift
+            "ate_sim3_true_step_lengths": round(err["ate_sim3_true_step_lengths"], 4),
             "lost_frames": int(lost), "failed": bool(pct > FAILURE_PCT or lost > 0),
-            "fps": round(len(traj.stamps_ns) / seconds, 2)}
+            "fps": round(len(traj.stamps_ns) / max(seconds, 1e-9), 2)}
 
 
 def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = None, progress=None,
@@ -100,9 +99,11 @@ def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = N
     """Rows (sequence, mode, priors label, metrics). Modes that need priors run
     once per checkpoint; the prior-free modes run once. on_row(rows) after each run
     (so an interrupted hour-long suite keeps what it measured)."""
+    from sginit_ros.pipeline import set_engine_threads
     from sginit_ros.priors.api import Priors
 
     cfg = cfg or SginitConfig()
+    set_engine_threads(cfg, auto=0)  # as `sginit run`: engine_threads, else torch's default
     needs = [m for m in suite.modes if m not in PRIOR_FREE_MODES]
     if needs and not priors:
         raise DataError(f"modes {', '.join(needs)} need --priors LABEL=CKPT")
@@ -133,15 +134,18 @@ def summarise(rows: list[dict]) -> list[dict]:
                     "ate": round(statistics.median(r["ate"] for r in rs), 3),
                     "ate_sim3": round(statistics.median(r["ate_sim3"] for r in rs), 3),
                     "ate_sim3_pct": round(statistics.median(r["ate_sim3_pct"] for r in rs), 2),
+                    "ate_sim3_true_step_lengths": round(statistics.median(
+                        r.get("ate_sim3_true_step_lengths", float("nan")) for r in rs), 3),
                     "failures": sum(r["failed"] for r in rs),
                     "fps": round(statistics.median(r["fps"] for r in rs), 1)})
     return out
 
 
 def markdown_table(summary: list[dict]) -> str:
-    lines = ["| sequence | mode | priors | runs | ATE (m) | ATE† (m) | ATE† % path | failures | fps |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    # "ATE† true steps": ATE† with the ground truth's step lengths (what is left without scale drift)
+    lines = ["| sequence | mode | priors | runs | ATE (m) | ATE† (m) | ATE† % path | ATE† true steps (m) | failures | fps |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for s in summary:
         lines.append(f"| {s['group']} | {s['mode']} | {s['priors']} | {s['runs']} | {s['ate']} | {s['ate_sim3']} | "
-                     f"{s['ate_sim3_pct']} | {s['failures']} | {s['fps']} |")
+                     f"{s['ate_sim3_pct']} | {s['ate_sim3_true_step_lengths']} | {s['failures']} | {s['fps']} |")
     return "\n".join(lines) + "\n"

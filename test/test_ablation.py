@@ -30,9 +30,12 @@ def test_suite_runs_each_mode_once_per_checkpoint_and_summarises(tmp_path):
 
 def test_summary_takes_medians_and_counts_failures():
     rows = [{"sequence": f"fast/{s}", "mode": "sginit", "priors": "g", "ate": a, "ate_sim3": a, "ate_sim3_pct": p,
-             "failed": p > 5, "fps": 10.0, "lost_frames": 0} for s, a, p in ((1, 1.0, 2.0), (2, 3.0, 9.0), (3, 2.0, 4.0))]
+             "ate_sim3_true_step_lengths": a / 4, "failed": p > 5, "fps": 10.0, "lost_frames": 0}
+            for s, a, p in ((1, 1.0, 2.0), (2, 3.0, 9.0), (3, 2.0, 4.0))]
     (s,) = ablation.summarise(rows)
     assert s["ate_sim3"] == 2.0 and s["ate_sim3_pct"] == 4.0 and s["failures"] == 1 and s["runs"] == 3
+    assert s["ate_sim3_true_step_lengths"] == 0.5
+    assert "| fast | sginit | g | 3 | 2.0 | 2.0 | 4.0 | 0.5 | 1 | 10.0 |" in ablation.markdown_table([s])
 
 
 def test_with_modes_keeps_the_suites_order_and_rejects_unknown_modes():
@@ -50,3 +53,13 @@ def test_bench_cli_takes_modes():
     assert args.modes == ["sginit", "depth_only"]
     with pytest.raises(SystemExit):
         build_parser().parse_args(["bench", "--modes", "droid"])
+
+
+def test_suite_runs_the_final_global_ba_when_the_config_asks_for_it():
+    # `sginit bench --config` must measure what `sginit run --config` would run
+    base = {"frontend.image_height": 96, "frontend.image_width": 320, "frontend.warmup_keyframes": 3,
+            "frontend.window_keyframes": 4}
+    suite = ablation.Suite(("urban",), (1,), 24, ("default",), False)
+    plain = ablation.run_suite(suite, {}, from_flat(base, base=SginitConfig()))
+    refined = ablation.run_suite(suite, {}, from_flat({**base, "frontend.final_global_ba": True}, base=SginitConfig()))
+    assert plain[0]["ate_sim3"] != refined[0]["ate_sim3"]

@@ -5,6 +5,9 @@
 - `ate_sim3`: full Sim(3) Umeyama alignment: the paper's ATE-dagger.
 - `ate_se3`: SE(3) Umeyama alignment (what `evo_ape -a` reports).
 - `rpe_10m`: translation RPE over 10 m segments after Sim(3) alignment, where the path allows.
+- `ate_sim3_true_step_lengths`: ATE-dagger of the estimate with every frame-to-frame step
+  given the ground truth's length (directions and rotations kept): what is left without
+  scale drift, so ate_sim3 minus it is the share that step lengths cost.
 All RMSE in metres of the reference.
 """
 from __future__ import annotations
@@ -31,6 +34,23 @@ def _ape_rmse(ref, est) -> float:
 def scale_only_alignment(gt_xyz: np.ndarray, est_xyz: np.ndarray) -> float:
     denom = float((est_xyz * est_xyz).sum())
     return float((gt_xyz * est_xyz).sum() / denom) if denom > 0 else 1.0
+
+
+def with_true_step_lengths(gt_poses: np.ndarray, est_poses: np.ndarray) -> np.ndarray:
+    """The estimate rebuilt from its own step directions and rotations with the ground truth's
+    step lengths, in the estimate's overall scale (the median ratio of the step lengths)."""
+    est = np.array(est_poses, dtype=np.float64, copy=True)
+    d_est = np.diff(est[:, :3, 3], axis=0)
+    len_est = np.linalg.norm(d_est, axis=1)
+    len_gt = np.linalg.norm(np.diff(np.asarray(gt_poses)[:, :3, 3], axis=0), axis=1)
+    moving = (len_est > 1e-12) & (len_gt > 1e-12)
+    if not moving.any():
+        return est
+    scale = float(np.median(len_est[moving] / len_gt[moving]))
+    unit = np.where(len_est[:, None] > 1e-12, d_est / np.maximum(len_est, 1e-12)[:, None], 0.0)
+    steps = unit * (scale * len_gt)[:, None]
+    est[1:, :3, 3] = est[0, :3, 3] + np.cumsum(steps, axis=0)
+    return est
 
 
 def trajectory_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> dict:
@@ -71,6 +91,12 @@ def trajectory_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> dict:
             out["rpe_10m"] = float(rpe.get_statistic(metrics.StatisticsType.rmse))
         except Exception as exc:  # noqa: BLE001 - evo raises several types for short paths
             out.setdefault("notes", []).append(f"rpe_10m: {exc}")
+    est = copy.deepcopy(_path(with_true_step_lengths(gt_poses, est_poses)))
+    try:
+        est.align(ref, correct_scale=True)
+        out["ate_sim3_true_step_lengths"] = _ape_rmse(ref, est)
+    except geometry.GeometryException:
+        out["ate_sim3_true_step_lengths"] = float("nan")
     if out["path_length_m"] > 0:
         out["ate_sim3_percent_of_path"] = 100.0 * out["ate_sim3"] / out["path_length_m"]
     return out

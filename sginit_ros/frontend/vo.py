@@ -680,7 +680,7 @@ class VisualOdometry:
             step = self.keyframes[self.active[n]].flow_from_prev
             if step is None:
                 return None
-            flow = step if flow is None else compose_flows(flow, step)
+            flow = step.copy() if flow is None else compose_flows(flow, step)  # (never the stored array)
         return flow if a < b else invert_flow(flow)
 
     def _motion_only(self, kf: Keyframe, xy: np.ndarray, photo: np.ndarray, inside: np.ndarray) -> np.ndarray:

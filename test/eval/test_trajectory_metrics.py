@@ -51,3 +51,22 @@ def test_exact_estimate_up_to_similarity_has_zero_error(kitti_seq_a):
     assert out["ate"] < 1e-9 and out["ate_sim3"] < 1e-9
     with pytest.raises(ValueError, match="differ in length"):
         trajectory_errors(gt, est[:-1])
+
+
+def test_true_step_lengths_separate_scale_drift_from_direction_error(kitti_seq_a):
+    gt = read_kitti_poses(kitti_seq_a / "poses.txt")
+    steps = np.diff(gt[:, :3, 3], axis=0)
+    # scale drift only: every step 1x -> 1.5x as long as it should be, directions exact
+    drift = gt.copy()
+    drift[1:, :3, 3] = gt[0, :3, 3] + np.cumsum(steps * np.linspace(1.0, 1.5, len(steps))[:, None], axis=0)
+    out = trajectory_errors(gt, drift)
+    assert out["ate_sim3"] > 0.5 and out["ate_sim3_true_step_lengths"] < 1e-6
+    # direction error only: each step turned sideways, lengths exact: nothing to take away
+    rng = np.random.default_rng(0)
+    bent = steps + np.cross(steps, [0.0, 1.0, 0.0]) * rng.uniform(-0.1, 0.1, (len(steps), 1))
+    bent *= (np.linalg.norm(steps, axis=1) / np.linalg.norm(bent, axis=1))[:, None]
+    wobble = gt.copy()
+    wobble[1:, :3, 3] = gt[0, :3, 3] + np.cumsum(bent, axis=0)
+    out = trajectory_errors(gt, wobble)
+    assert out["ate_sim3"] > 0.05
+    assert out["ate_sim3_true_step_lengths"] == pytest.approx(out["ate_sim3"], rel=1e-6)

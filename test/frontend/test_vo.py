@@ -94,6 +94,21 @@ def test_retired_keyframes_keep_compact_copies(urban):
             assert t.untyped_storage().nbytes() == t.numel() * t.element_size()
 
 
+def test_chained_flow_is_never_a_keyframes_stored_array(urban):
+    """A caller may write into the chain it gets (OpenCV's DIS writes into its initial flow):
+    the motion-filter flow a keyframe keeps must not change with it."""
+    vo = VisualOdometry(SMALL)
+    for f in list(urban)[:20]:
+        vo.track(f)
+    a, b = vo.active[-2:]
+    stored = vo.keyframes[b].flow_from_prev
+    kept = stored.copy()
+    chain = vo._chain_flow(a, b)
+    assert np.array_equal(chain, kept)
+    chain += 5.0
+    assert np.array_equal(stored, kept)
+
+
 def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge(urban):
     cfg = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, final_global_ba=True)
     vo = VisualOdometry(cfg)
