@@ -6,7 +6,8 @@ timed), so "memory flat between 500 and 2000 frames" (issue 4) can be checked.
 A drive of --loop-frames frames is rendered once and played forwards and backwards
 (the camera stops and reverses at each end), so the frames and the renderer take fixed
 memory and any growth is the engine's: the per-frame record and each retired keyframe's
-pose and BA-grid depth, kept for the final trajectory.
+pose and BA-grid depth, kept for the final trajectory. Each checkpoint also gives the RSS
+after malloc_trim(0) (what vo_node does on a timer): without the freed holes glibc keeps.
 
   .venv/bin/python bench/engine_memory.py --frames 2000 --checkpoints 500 1000 1500 2000
 """
@@ -25,6 +26,7 @@ from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.pipeline import build_vo
+from sginit_ros.ros.allocator import release_free_memory
 
 
 def ping_pong(n: int, total: int) -> np.ndarray:
@@ -43,6 +45,8 @@ def main() -> None:
     ap.add_argument("--checkpoints", type=int, nargs="+", default=[500, 1000, 1500, 2000])
     ap.add_argument("--loop-frames", type=int, default=200, help="rendered frames, played back and forth")
     ap.add_argument("--set", nargs="*", default=[], help="config overrides KEY=VALUE (YAML values)")
+    ap.add_argument("--live", action="store_true",
+                    help="retired keyframes keep their pose only, as in vo_node (no keyframes.npz to write)")
     args = ap.parse_args()
     import yaml
 
@@ -54,6 +58,7 @@ def main() -> None:
     order = ping_pong(len(images), args.frames)
     dt_ns = int(np.median(np.diff(source.stamps_ns))) if len(images) > 1 else 100_000_000
     vo = build_vo(cfg)
+    vo.keep_retired_depth = not args.live
     checkpoints, engine_s = [], 0.0
     wanted = sorted(c for c in set(args.checkpoints) if 0 < c <= args.frames)
     for n, i in enumerate(order):
@@ -63,17 +68,21 @@ def main() -> None:
         engine_s += time.perf_counter() - t
         if wanted and n + 1 == wanted[0]:
             wanted.pop(0)
-            checkpoints.append({"frames": n + 1, "rss_mb": round(rss_mb(os.getpid()), 1), "keyframes": vo.keyframe_count,
-                                "engine_fps": round((n + 1) / engine_s, 2)})
+            rss = round(rss_mb(os.getpid()), 1)
+            # what the engine holds, without the holes glibc keeps in freed heap (vo_node trims on a timer)
+            release_free_memory()
+            checkpoints.append({"frames": n + 1, "rss_mb": rss, "rss_after_trim_mb": round(rss_mb(os.getpid()), 1),
+                                "keyframes": vo.keyframe_count, "engine_fps": round((n + 1) / engine_s, 2)})
             print(json.dumps(checkpoints[-1]), flush=True)
     traj = vo.finish()
     err = trajectory_errors(source.gt_poses[order], traj.T_world_cam)
     growth = None
     if len(checkpoints) >= 2:
         first, last = checkpoints[0], checkpoints[-1]
-        growth = round((last["rss_mb"] - first["rss_mb"]) / (last["frames"] - first["frames"]) * 1000, 2)
+        growth = {key: round((last[key] - first[key]) / (last["frames"] - first["frames"]) * 1000, 2)
+                  for key in ("rss_mb", "rss_after_trim_mb")}
     print(json.dumps({"sequence": f"{args.preset}/{args.seed}", "loop_frames": len(images), "frames": args.frames,
-                      "overrides": overrides,
+                      "overrides": overrides, "live": args.live,
                       "checkpoints": checkpoints, "rss_growth_mb_per_1000_frames": growth,
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                       "lost": vo.lost_count, "ate_sim3": round(err["ate_sim3"], 3),

@@ -69,7 +69,7 @@ class Keyframe:
     stamp_ns: int
     image: np.ndarray | None  # grey working-resolution image (dropped when retired)
     G: torch.Tensor  # world->camera (map frame of its session)
-    disp: torch.Tensor  # (h, w) BA-grid inverse depth
+    disp: torch.Tensor | None  # (h, w) BA-grid inverse depth (None once retired, unless kept)
     session: int
     flow_from_prev: np.ndarray | None = None  # motion-filter flow from the previous keyframe (full res)
     disp_prior: torch.Tensor | None = None  # the priors' inverse depth in the map's scale, for the DBA's prior residual
@@ -104,9 +104,12 @@ class _MappingJob:
 
 class VisualOdometry:
     def __init__(self, cfg: FrontendConfig | None = None, initializer: Initializer | None = None,
-                 operator=None, background_mapping: bool = False):
+                 operator=None, background_mapping: bool = False, keep_retired_depth: bool = True):
         self.cfg = cfg or FrontendConfig()
         self.background_mapping = background_mapping
+        # False (vo_node): a keyframe leaving the window keeps its pose only. Its depth (7.7 kB at
+        # 192x640, ~120 MB an hour live) is needed only for keyframes.npz and the final global BA.
+        self.keep_retired_depth = keep_retired_depth
         self._lock = threading.RLock()  # the map state, between track() and map_pending()
         self._map_lock = threading.Lock()  # one mapping run at a time
         self.initializer = initializer or DefaultInit()
@@ -305,7 +308,7 @@ class VisualOdometry:
         flow then); returns the BAReport, or None when there is nothing to refine."""
         if not self.cfg.final_global_ba or not self.initialized:
             return None
-        ids = sorted(k for k, kf in self.keyframes.items() if kf.session == self.session)
+        ids = sorted(k for k, kf in self.keyframes.items() if kf.session == self.session and kf.disp is not None)
         ids = ids[-self.cfg.global_ba_keyframes:]
         pos = {k: n for n, k in enumerate(ids)}
         edges = [e for e in self._edge_flow if e[0] in pos and e[1] in pos]
@@ -358,10 +361,12 @@ class VisualOdometry:
         return len(self.keyframes)
 
     def keyframe_depths(self) -> dict[int, np.ndarray]:
-        """Frame index -> BA-grid inverse depth of every keyframe (float32)."""
+        """Frame index -> BA-grid inverse depth of every keyframe (float32; retired ones only
+        with keep_retired_depth)."""
         out = {}
         for kf in self.keyframes.values():
-            out[kf.frame_index] = kf.disp.numpy().astype(np.float32)
+            if kf.disp is not None:
+                out[kf.frame_index] = kf.disp.numpy().astype(np.float32)
         return out
 
     # ------------------------------------------------------------------ internals
@@ -431,7 +436,8 @@ class VisualOdometry:
         storage a view keeps alive: ~0.4 MB per retired keyframe before)."""
         kf = self.keyframes[kid]
         kf.image = kf.flow_from_prev = kf.disp_prior = kf.prior_disp = kf.depth_input = None
-        kf.G, kf.disp = kf.G.clone(), kf.disp.to(torch.float32, copy=True)
+        kf.G = kf.G.clone()
+        kf.disp = kf.disp.to(torch.float32, copy=True) if self.keep_retired_depth else None
         self.operator.forget(kid)
         if self._edge_flow:  # the global BA's edges: only those it can still reach
             oldest = self._next_id - self.cfg.global_ba_keyframes

@@ -148,6 +148,8 @@ class VoWorker:
     # ------------------------------------------------------------ worker side
     def _new_vo(self):
         vo = self._make_vo()
+        if hasattr(vo, "keep_retired_depth"):  # a live run never writes keyframes.npz: bounded memory
+            vo.keep_retired_depth = False
         if self.background_mapping and hasattr(vo, "map_pending"):  # (PoseNet-only odometry has no map)
             vo.background_mapping = True
         return vo

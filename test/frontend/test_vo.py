@@ -92,6 +92,14 @@ def test_retired_keyframes_keep_compact_copies(urban):
         assert kf.image is None
         for t in (kf.G, kf.disp):
             assert t.untyped_storage().nbytes() == t.numel() * t.element_size()
+    # without keep_retired_depth (vo_node) they keep their pose only; the poses do not change
+    lean = VisualOdometry(FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, window_keyframes=8),
+                          keep_retired_depth=False)
+    for f in urban:
+        lean.track(f)
+    assert all(kf.disp is None for kid, kf in lean.keyframes.items() if kid not in lean.active)
+    assert sorted(lean.keyframe_depths()) == sorted(lean.keyframes[k].frame_index for k in lean.active)
+    np.testing.assert_array_equal(lean.finish().T_world_cam, vo.finish().T_world_cam)
 
 
 def test_chained_flow_is_never_a_keyframes_stored_array(urban):

@@ -34,7 +34,7 @@ def test_background_mapping_tracks_every_frame_and_hands_over_the_map(urban):
     outputs, mapped, warnings = [], [], []
     worker = VoWorker(lambda: VisualOdometry(SMALL), outputs.append, warnings.append, live=False, queue_size=2,
                       background_mapping=True, on_mapped=lambda vo: mapped.append(vo.newest_mapped_keyframe()))
-    assert worker.vo.background_mapping
+    assert worker.vo.background_mapping and not worker.vo.keep_retired_depth  # live: bounded memory
     worker.start()
     for f in urban:
         assert worker.submit(FrameItem(f, "cam", time.monotonic_ns()), timeout=30)
@@ -47,6 +47,8 @@ def test_background_mapping_tracks_every_frame_and_hands_over_the_map(urban):
     traj = worker.vo.finish()
     err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
     assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
+    retired = [kf for kid, kf in worker.vo.keyframes.items() if kid not in worker.vo.active]
+    assert retired and all(kf.disp is None for kf in retired)
 
 
 def test_call_soon_runs_between_frames_and_hands_back_results_and_errors(urban):
