@@ -40,3 +40,11 @@ def test_no_parallax_and_too_few_matches_give_no_pose():
     few = np.zeros((h, w), bool)
     few[:8, :8] = True  # one stride-8 sample
     assert relative_pose_from_flow(moved, np.zeros((h, w), np.float32), few, K) is None
+
+
+def test_an_opencv_failure_gives_no_pose_instead_of_an_exception():
+    # OpenCV raises cv2.error from inside findEssentialMat (seen on a degenerate sample of
+    # fast seed 2); a malformed camera matrix reaches the same path on purpose
+    h, w = 96, 320
+    xy = full_grid(h, w) + np.float32([3.0, 1.0])
+    assert relative_pose_from_flow(xy, np.zeros((h, w), np.float32), np.ones((h, w), bool), np.eye(2)) is None
