@@ -134,8 +134,8 @@ def summarise(rows: list[dict]) -> list[dict]:
                     "ate": round(statistics.median(r["ate"] for r in rs), 3),
                     "ate_sim3": round(statistics.median(r["ate_sim3"] for r in rs), 3),
                     "ate_sim3_pct": round(statistics.median(r["ate_sim3_pct"] for r in rs), 2),
-                    "ate_sim3_true_step_lengths": round(statistics.median(
-                        r.get("ate_sim3_true_step_lengths", float("nan")) for r in rs), 3),
+                    "ate_sim3_true_step_lengths": round(
+                        statistics.median(r["ate_sim3_true_step_lengths"] for r in rs), 3),
                     "failures": sum(r["failed"] for r in rs),
                     "fps": round(statistics.median(r["fps"] for r in rs), 1)})
     return out
@@ -143,7 +143,8 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def markdown_table(summary: list[dict]) -> str:
     # "ATE† true steps": ATE† with the ground truth's step lengths (what is left without scale drift)
-    lines = ["| sequence | mode | priors | runs | ATE (m) | ATE† (m) | ATE† % path | ATE† true steps (m) | failures | fps |",
+    lines = ["| sequence | mode | priors | runs | ATE (m) | ATE† (m) | ATE† % path | ATE† true steps (m) | failures "
+             "| fps |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for s in summary:
         lines.append(f"| {s['group']} | {s['mode']} | {s['priors']} | {s['runs']} | {s['ate']} | {s['ate_sim3']} | "

@@ -72,8 +72,10 @@ def trajectory_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> dict:
     s = scale_only_alignment(g, e)
     out["ate"] = float(np.sqrt(((g - s * e) ** 2).sum(1).mean()))
     out["scale"] = s
-    for name, kwargs in (("ate_sim3", {"correct_scale": True}), ("ate_se3", {})):
-        est = copy.deepcopy(_path(est_poses))
+    aligned = (("ate_sim3", est_poses, {"correct_scale": True}), ("ate_se3", est_poses, {}),
+               ("ate_sim3_true_step_lengths", with_true_step_lengths(gt_poses, est_poses), {"correct_scale": True}))
+    for name, poses, kwargs in aligned:
+        est = copy.deepcopy(_path(poses))
         try:
             est.align(ref, **kwargs)
             out[name] = _ape_rmse(ref, est)
@@ -91,12 +93,6 @@ def trajectory_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> dict:
             out["rpe_10m"] = float(rpe.get_statistic(metrics.StatisticsType.rmse))
         except Exception as exc:  # noqa: BLE001 - evo raises several types for short paths
             out.setdefault("notes", []).append(f"rpe_10m: {exc}")
-    est = copy.deepcopy(_path(with_true_step_lengths(gt_poses, est_poses)))
-    try:
-        est.align(ref, correct_scale=True)
-        out["ate_sim3_true_step_lengths"] = _ape_rmse(ref, est)
-    except geometry.GeometryException:
-        out["ate_sim3_true_step_lengths"] = float("nan")
     if out["path_length_m"] > 0:
         out["ate_sim3_percent_of_path"] = 100.0 * out["ate_sim3"] / out["path_length_m"]
     return out
