@@ -41,9 +41,11 @@ vo_node:
       photo_sigma: 12.0      # photometric error scale (grey levels)
       flow_recompute_px: 0.25  # recompute an edge's flow when its induced flow moved this much (BA px)
       flow_recompute_window: 2  # only edges touching the newest 2 keyframes are recomputed (0 = all)
-      final_global_ba: false  # sginit run: one BA over the last session's keyframes and edges at the end
+      final_global_ba: false  # sginit run: a denser BA over the last session's keyframes at the end
       global_ba_keyframes: 200  # newest keyframes in that BA
-      global_ba_iterations: 8
+      global_ba_edge_radius: 2  # its edges: every pair up to this many keyframes apart
+      global_ba_rounds: 3     # rounds of (flow measured afresh from the estimate -> BA)
+      global_ba_iterations: 4  # Gauss-Newton iterations per round
       keyframe_removal_px: 0.0  # > 0: drop a keyframe whose neighbours are < 2x this apart
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe

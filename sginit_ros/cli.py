@@ -128,6 +128,9 @@ def _add_run(sub):
     p.add_argument("--adapt-priors", type=int, default=0, metavar="STEPS",
                    help="first fine-tune the priors self-supervised on this recording for STEPS steps (writes "
                         "OUT/adapted_priors.pt and its CSV log; priors modes only)")
+    p.add_argument("--global-ba", action="store_true",
+                   help="finish with a global BA over a denser keyframe graph (frontend.final_global_ba): lower "
+                        "ATE, about half the frames/s end to end (docs/RESULTS.md)")
     p.add_argument("--config", type=Path, default=None, help="YAML configuration (params.yaml form or bare tree)")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     p.set_defaults(func=_cmd_run)
@@ -145,6 +148,8 @@ def _cmd_run(args) -> int:
         overrides["init.priors_path"] = args.priors
     if args.size:
         overrides["frontend.image_height"], overrides["frontend.image_width"] = args.size
+    if args.global_ba:
+        overrides["frontend.final_global_ba"] = True
     cfg = from_flat(overrides, base=cfg)
     source = open_source(args.input, args.sequence, args.camera, args.image_topic)
     with _progress(len(source), "sginit run") as step:

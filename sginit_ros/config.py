@@ -66,10 +66,13 @@ class FrontendConfig:
     flow_recompute_px: float = 0.25  # an edge's flow is recomputed when its induced flow moved this much (BA px)
     flow_recompute_window: int = 2  # only edges touching the newest this many keyframes are recomputed (0 = all):
     # older edges keep their flow (16 drives: 1.2-1.5x the frames/s, ATE† within run-to-run noise; docs/RESULTS.md)
-    final_global_ba: bool = False  # `sginit run`: one BA over the last session's keyframes (up to
-    # global_ba_keyframes, newest) and every edge's last flow before the trajectory is written
+    final_global_ba: bool = False  # `sginit run`: before the trajectory is written, a BA over the last session's
+    # newest global_ba_keyframes, every pair up to global_ba_edge_radius apart, flows measured afresh from the
+    # window's estimate (retired keyframes keep their image for it)
     global_ba_keyframes: int = 200  # the dense pose system is 6 x this wide
-    global_ba_iterations: int = 8
+    global_ba_edge_radius: int = 2  # denser than the window's graph: a step's length is tied to more than one neighbour
+    global_ba_rounds: int = 3  # rounds of (update operator -> BA); ATE-dagger kept falling over 3 (docs/RESULTS.md)
+    global_ba_iterations: int = 4  # Gauss-Newton iterations per round
     keyframe_removal_px: float = 0.0  # > 0: after a window round the third-newest keyframe is removed when its
     # neighbours are closer than twice this (DROID's distance, BA-grid px; DROID: 4.0); 0 = never
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
@@ -143,6 +146,9 @@ class SginitConfig:
         for name in ("global_ba_keyframes", "global_ba_iterations"):
             if getattr(fe, name) < 2:
                 raise ConfigError(f"frontend.{name} must be >= 2, got {getattr(fe, name)}")
+        for name in ("global_ba_edge_radius", "global_ba_rounds"):
+            if getattr(fe, name) < 1:
+                raise ConfigError(f"frontend.{name} must be >= 1, got {getattr(fe, name)}")
         if fe.flow_recompute_window < 0:
             raise ConfigError(f"frontend.flow_recompute_window must be >= 0, got {fe.flow_recompute_window}")
         if fe.window_keyframes < fe.warmup_keyframes:

@@ -95,7 +95,7 @@ def build_vo(cfg: SginitConfig, priors=None):
     raise DataError(f"unknown init mode {mode!r} (available: {', '.join(INIT_MODES)})")
 
 
-def run_vo(source, cfg: SginitConfig, progress=None, vo=None):
+def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None):
     vo = vo or build_vo(cfg)  # a bad mode or checkpoint fails here, before any frame
     frame_ms = []
     statuses = {}
@@ -107,6 +107,10 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None):
         if progress:
             progress(frame.index)
     t = time.perf_counter()
+    if log and cfg.frontend.final_global_ba:
+        fe = cfg.frontend
+        log(f"final global BA: newest {min(fe.global_ba_keyframes, vo.keyframe_count)} keyframes, edges up to "
+            f"{fe.global_ba_edge_radius} apart, {fe.global_ba_rounds} rounds")
     vo.refine_globally()  # a no-op unless frontend.final_global_ba
     trajectory = vo.finish()
     finish_ms = 1000 * (time.perf_counter() - t)
@@ -115,7 +119,8 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None):
         "fps": len(frame_ms) / max(1e-9, sum(frame_ms) / 1000),
         "median_frame_ms": float(np.median(frame_ms)) if frame_ms else 0.0,
         "p95_frame_ms": float(np.percentile(frame_ms, 95)) if frame_ms else 0.0,
-        "finish_ms": finish_ms,
+        "finish_ms": finish_ms,  # the final global BA, when configured, and the trajectory
+        "fps_end_to_end": len(frame_ms) / max(1e-9, (sum(frame_ms) + finish_ms) / 1000),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "frame_ms": [round(v, 2) for v in frame_ms],
     }
@@ -183,7 +188,7 @@ def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, prog
         vo = build_vo(cfg)
     (out / "config.yaml").write_text(dump_yaml(cfg))
     set_engine_threads(cfg, auto=0)
-    vo, traj, timing, statuses = run_vo(source, cfg, progress, vo)
+    vo, traj, timing, statuses = run_vo(source, cfg, progress, vo, log=log)
     if adaptation:
         timing["adapt_seconds"] = adaptation["adapt_seconds"]
     write_trajectory(out / "trajectory_tum.txt", out / "trajectory_kitti.txt", traj.stamps_ns, traj.T_world_cam)
@@ -193,7 +198,8 @@ def run_pipeline(source, out: Path, cfg: SginitConfig, force: bool = False, prog
     (out / "timing.json").write_text(json.dumps(timing, indent=2))
     gt = getattr(source, "gt_poses", None)
     summary = {"output": str(out), "frames": timing["frames"], "keyframes": int(traj.is_keyframe.sum()),
-               "fps": round(timing["fps"], 2), "peak_rss_mb": round(timing["peak_rss_mb"], 1),
+               "fps": round(timing["fps"], 2), "fps_end_to_end": round(timing["fps_end_to_end"], 2),
+               "peak_rss_mb": round(timing["peak_rss_mb"], 1),
                "status_counts": statuses, "lost_events": vo.lost_count}
     if adaptation:
         summary["adaptation"] = {k: adaptation[k] for k in ("steps", "first_loss", "last_loss", "adapt_seconds")}

@@ -85,12 +85,17 @@ def test_run_on_a_bag_writes_every_output(synth_dir, venv_bin, tmp_path):
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
     assert summary["frames"] == 4 and "metrics" in summary
+    assert 0 < summary["fps_end_to_end"] <= summary["fps"]  # (the latter counts tracking only)
     for name in ("trajectory_tum.txt", "trajectory_kitti.txt", "config.yaml", "keyframes.npz", "trajectory.png",
                  "metrics.json", "timing.json"):
         assert (tmp_path / "run" / name).is_file(), name
     assert (tmp_path / "run" / "trajectory_kitti.txt").read_text().count("\n") == 4  # a pose for every frame
     again = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "run"), "--size", "96x320")
     assert again.returncode == 2 and "--force" in again.stderr
+    refined = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "gba"), "--size", "96x320",
+                   "--global-ba")
+    assert refined.returncode == 0 and "final global BA" in refined.stderr, refined.stderr
+    assert "final_global_ba: true" in (tmp_path / "gba" / "config.yaml").read_text()
     sginit = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "r2"), "--init", "sginit")
     assert sginit.returncode == 2 and "priors" in sginit.stderr
 

@@ -31,6 +31,9 @@ class UpdateOperator(Protocol):
     def forget(self, keyframe_id: int) -> None:
         """Drop what is cached for a keyframe that left the graph."""
 
+    # Optional: remeasure(images, edges, induced) -> (targets, weights), every edge afresh from the
+    # estimate, nothing cached (the final global BA uses it where given, else targets()).
+
 
 @dataclass
 class DisParams:
@@ -80,6 +83,23 @@ class DisFlowOperator:
                 targets[e], weights[e] = cached[1], cached[2]
             else:
                 todo.append(e)
+        self._measure(images, edges, induced, todo, targets, weights, hint, cache=True)
+        return targets, weights
+
+    def remeasure(self, images, edges, induced):
+        """targets() for every edge afresh, each against the second image warped by the
+        estimate's induced flow, caching nothing (the final global BA: its estimate is
+        already good, and the cache serves the window)."""
+        E = len(edges)
+        h, w = induced.shape[1:3]
+        targets = np.zeros((E, h, w, 2), np.float32)
+        weights = np.zeros((E, h, w, 2), np.float32)
+        self._measure(images, edges, induced, range(E), targets, weights, None, cache=False)
+        return targets, weights
+
+    def _measure(self, images, edges, induced, todo, targets, weights, hint, cache: bool) -> None:
+        """DIS for the edges `todo` (indices into edges), each with its reverse edge when that
+        is in the graph too; fills targets and weights in place."""
         index = {key: e for e, key in enumerate(edges)}
         done = set()
         for e in todo:
@@ -90,7 +110,8 @@ class DisFlowOperator:
             size = images[i].shape[:2]
             init_f = upsample_flow(induced[e], self.s, size)
             init_b = upsample_flow(induced[back] if back is not None else -induced[e], self.s, size)
-            guess = hint(i, j) if hint is not None and (i, j) not in self._cache else None
+            seen = (i, j) in self._cache or not cache
+            guess = hint(i, j) if hint is not None and not seen else None
             if guess is not None:
                 # a first look at this edge: the estimate may be far off, the chained
                 # motion-filter flow is not (DIS from a poor start fails at large motion)
@@ -98,16 +119,16 @@ class DisFlowOperator:
             # A first look runs plain DIS from its start (the residual against an image warped by a
             # start not yet checked did worse: 16 drives, docs/RESULTS.md); later looks, from the
             # BA's own estimate, measure the residual against the warped image
-            prewarp = self.p.prewarp and (i, j) in self._cache
-            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], init_f, init_b, prewarp)
-            self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
+            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], init_f, init_b, self.p.prewarp and seen)
             targets[e], weights[e] = t_f, w_f
             done.add(e)
+            if cache:
+                self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
             if back is not None:
-                self._cache[(j, i)] = (induced[back].copy(), t_b, w_b)
                 targets[back], weights[back] = t_b, w_b
                 done.add(back)
-        return targets, weights
+                if cache:
+                    self._cache[(j, i)] = (induced[back].copy(), t_b, w_b)
 
     def _settled(self, edges) -> list[bool]:
         """Per edge: both ends older than the newest recompute_window keyframes of the graph."""

@@ -15,6 +15,7 @@ BA, and a mapper that falls behind optimises several new keyframes in one round.
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -102,6 +103,21 @@ class _MappingJob:
     prior: torch.Tensor | None
 
 
+def _path_length(G: torch.Tensor) -> float:
+    """Length of the path through the camera centres of world->camera poses (N, 4, 4)."""
+    centres = -(G[:, :3, :3].transpose(1, 2) @ G[:, :3, 3:])[..., 0]
+    return float(torch.linalg.norm(centres[1:] - centres[:-1], dim=1).sum())
+
+
+def _scaled_about_first(G: torch.Tensor, disp: torch.Tensor, s: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The same map s times larger about the first camera's centre c0: every camera keeps its
+    rotation, t_k -> s t_k + (s - 1) R_k c0, inverse depth -> disp / s (the flows are unchanged)."""
+    c0 = -(G[0, :3, :3].T @ G[0, :3, 3])
+    G = G.clone()
+    G[:, :3, 3] = s * G[:, :3, 3] + (s - 1) * (G[:, :3, :3] @ c0)
+    return G, disp / s
+
+
 class VisualOdometry:
     def __init__(self, cfg: FrontendConfig | None = None, initializer: Initializer | None = None,
                  operator=None, background_mapping: bool = False, keep_retired_depth: bool = True):
@@ -148,8 +164,8 @@ class VisualOdometry:
         self._last_pose = np.eye(4)
         self._mf_flow, self._mf_count = None, 0
         self._just_lost = False
-        self._edge_flow: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # for the global BA
         self._pending: list[int] = []  # keyframes the mapper has not optimised yet
+        self._retired_with_image: deque[int] = deque()  # oldest first (final global BA only)
         # bumped by every reset and new session: a mapping run planned before is void
         self._generation = getattr(self, "_generation", -1) + 1
         if hasattr(self.initializer, "reset"):
@@ -181,9 +197,9 @@ class VisualOdometry:
                 job = self._plan_mapping()
             if job is None:
                 return False
-            G, disp, share, flows = self._optimize(job)
+            G, disp, share = self._optimize(job)
             with self._lock:
-                self._apply_mapping(job, G, disp, share, flows)
+                self._apply_mapping(job, G, disp, share)
             return True
 
     def _track_frame(self, frame: Frame) -> tuple[TrackResult, Keyframe | None]:
@@ -302,35 +318,54 @@ class VisualOdometry:
                           np.array([r.index for r in self.records], dtype=np.int64))
 
     def refine_globally(self):
-        """One BA over the current session's newest keyframes (frontend.global_ba_keyframes)
-        and the last flow targets of every edge among them, the two oldest fixed (gauge and
-        scale), as DROID's final global BA. Needs frontend.final_global_ba (edges keep their
-        flow then); returns the BAReport, or None when there is nothing to refine."""
+        """DROID-style final global BA over the current session's newest keyframes
+        (frontend.global_ba_keyframes): a denser graph than the window's (every pair up to
+        global_ba_edge_radius apart), each edge's flow measured afresh by the update operator
+        from the window's estimate, global_ba_rounds times, the oldest pose fixed and the
+        path length kept. The extra edges tie each step's length to more than one neighbour, which
+        the window's chain cannot (kitti_seq_a ATE-dagger 0.074 -> 0.04 m; docs/RESULTS.md).
+        Needs frontend.final_global_ba (retired keyframes keep their image then); returns the
+        last round's BAReport, or None when there is nothing to refine."""
         if not self.cfg.final_global_ba or not self.initialized:
             return None
-        ids = sorted(k for k, kf in self.keyframes.items() if kf.session == self.session and kf.disp is not None)
-        ids = ids[-self.cfg.global_ba_keyframes:]
-        pos = {k: n for n, k in enumerate(ids)}
-        edges = [e for e in self._edge_flow if e[0] in pos and e[1] in pos]
-        if len(ids) < 3 or not edges:
-            return None
-        G = torch.stack([self.keyframes[k].G for k in ids]).double()
-        disp = torch.stack([self.keyframes[k].disp for k in ids]).double()
-        targets = torch.from_numpy(np.stack([self._edge_flow[e][0] for e in edges])).double()
-        weights = torch.from_numpy(np.stack([self._edge_flow[e][1] for e in edges])).double()
-        fixed = torch.zeros(len(ids), dtype=torch.bool)
-        fixed[:2] = True
-        # DROID's backend damping (lm 1e-5, ep 1e-2): the window's ep 0.1 crawls along the weak
-        # scale-drift direction of a long graph (kitti_seq_a: cost flat, ATE still falling)
-        params = BAParams(iterations=self.cfg.global_ba_iterations, lm=1e-5, ep=1e-2, prior_weight=0.0,
-                          huber_px=self.cfg.huber_px)
-        G, disp, report = dense_ba(G, disp, self.K_ba, torch.tensor([pos[i] for i, _ in edges]),
-                                   torch.tensor([pos[j] for _, j in edges]), targets, weights, fixed, params)
-        for n, k in enumerate(ids):
-            kf = self.keyframes[k]
-            kf.G = G[n].clone()
-            kf.disp = disp[n].to(kf.disp.dtype, copy=True)
-        return report
+        self.map_pending()
+        with self._lock:
+            ids = sorted(k for k, kf in self.keyframes.items()
+                         if kf.session == self.session and kf.disp is not None and kf.image is not None)
+            ids = ids[-self.cfg.global_ba_keyframes:]
+            if len(ids) < 3:
+                return None
+            r = self.cfg.global_ba_edge_radius
+            pairs = [(n, m) for n in range(len(ids)) for m in range(len(ids)) if n != m and abs(n - m) <= r]
+            edges = [(ids[n], ids[m]) for n, m in pairs]
+            ii, jj = torch.tensor([n for n, _ in pairs]), torch.tensor([m for _, m in pairs])
+            images = {k: self.keyframes[k].image for k in ids}
+            G = torch.stack([self.keyframes[k].G for k in ids]).double()
+            disp = torch.stack([self.keyframes[k].disp for k in ids]).double()
+            # Only the oldest pose is fixed: a second fixed one would impose the warm-up's first step
+            # length on the whole graph (default on fast seeds 1/3: ATE-dagger 0.75/0.48% -> 1.34/1.43%
+            # with it, 0.28/0.21% without). The damping holds the scale; path length is restored after.
+            fixed = torch.zeros(len(ids), dtype=torch.bool)
+            fixed[0] = True
+            length_before = _path_length(G)
+            # DROID's backend damping (lm 1e-5, ep 1e-2): the window's ep 0.1 crawls along the weak
+            # scale-drift direction of a long graph
+            params = BAParams(iterations=self.cfg.global_ba_iterations, lm=1e-5, ep=1e-2, prior_weight=0.0,
+                              huber_px=self.cfg.huber_px)
+            grid = pixel_grid(*self.grid_hw)
+            measure = getattr(self.operator, "remeasure", self.operator.targets)
+            report = None
+            for _ in range(self.cfg.global_ba_rounds):
+                induced = (project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid).coords - grid).numpy()
+                targets, weights = measure(images, edges, induced.astype(np.float32))
+                G, disp, report = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(),
+                                           torch.from_numpy(weights).double(), fixed, params)
+            G, disp = _scaled_about_first(G, disp, length_before / max(_path_length(G), 1e-12))
+            for n, k in enumerate(ids):
+                kf = self.keyframes[k]
+                kf.G = G[n].clone()
+                kf.disp = disp[n].to(kf.disp.dtype, copy=True)
+            return report
 
     def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]:
         """(stamp_ns, current refined T_world_cam) of the newest `last` keyframes, oldest first."""
@@ -433,16 +468,22 @@ class VisualOdometry:
     def _retire(self, kid: int) -> None:
         """Bounded memory: a keyframe leaving the window keeps its pose and a float32 copy of
         its depth only (in the window they are views of the stacked BA tensors, whose whole
-        storage a view keeps alive: ~0.4 MB per retired keyframe before)."""
+        storage a view keeps alive: ~0.4 MB per retired keyframe before). With the final
+        global BA on, the newest global_ba_keyframes also keep their image (123 kB at 192x640)."""
         kf = self.keyframes[kid]
-        kf.image = kf.flow_from_prev = kf.disp_prior = kf.prior_disp = kf.depth_input = None
+        kf.flow_from_prev = kf.disp_prior = kf.prior_disp = kf.depth_input = None
+        for_global_ba = self.cfg.final_global_ba and self.keep_retired_depth  # (it needs both)
+        if not for_global_ba:
+            kf.image = None
         kf.G = kf.G.clone()
         kf.disp = kf.disp.to(torch.float32, copy=True) if self.keep_retired_depth else None
         self.operator.forget(kid)
-        if self._edge_flow:  # the global BA's edges: only those it can still reach
-            oldest = self._next_id - self.cfg.global_ba_keyframes
-            for e in [e for e in self._edge_flow if max(e) < oldest]:
-                del self._edge_flow[e]
+        if for_global_ba:  # only the images the global BA can still reach
+            self._retired_with_image.append(kid)
+            while len(self._retired_with_image) > self.cfg.global_ba_keyframes:
+                old = self.keyframes.get(self._retired_with_image.popleft())
+                if old is not None:
+                    old.image = None
 
     def _run_depth_priors(self) -> None:
         """DepthNet for the queued keyframes whose run track() deferred, outside the state
@@ -512,19 +553,18 @@ class VisualOdometry:
 
     def _optimize(self, job: "_MappingJob"):
         """Rounds of (update operator -> dense BA) over the job's window, outside the state
-        lock; returns poses, depths, the share of confident BA-grid pixels on the newest
-        keyframe's edges, and the edges' last flow targets (for the global BA)."""
+        lock; returns poses, depths and the share of confident BA-grid pixels on the newest
+        keyframe's edges."""
         ids, edges = job.ids, job.edges
         G, disp = job.G, job.disp
         if not edges:
-            return G, disp, 0.0, None
+            return G, disp, 0.0
         pos = {k: n for n, k in enumerate(ids)}
         ii = torch.tensor([pos[i] for i, _ in edges])
         jj = torch.tensor([pos[j] for _, j in edges])
         grid = pixel_grid(*self.grid_hw)
         new_edges = [n for n, (i, j) in enumerate(edges) if ids[-1] in (i, j)]
         valid_share = 0.0
-        targets = weights = None
         # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
         # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
         hint = None if getattr(self.initializer, "induces_edge_flow", False) else self._chain_flow
@@ -537,12 +577,9 @@ class VisualOdometry:
                                   self.ba_params, job.prior)
             if new_edges:
                 valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
-        flows = None
-        if self.cfg.final_global_ba and targets is not None:  # each edge's latest flow, kept for refine_globally()
-            flows = {e: (targets[n].copy(), weights[n].copy()) for n, e in enumerate(edges)}
-        return G, disp, valid_share, flows
+        return G, disp, valid_share
 
-    def _apply_mapping(self, job: "_MappingJob", G, disp, share: float, flows) -> None:
+    def _apply_mapping(self, job: "_MappingJob", G, disp, share: float) -> None:
         """Under the state lock: write the optimised window back. Keyframes the frontend
         added meanwhile keep their pose relative to the newest optimised one."""
         if job.generation != self._generation:  # a new session started meanwhile
@@ -555,8 +592,6 @@ class VisualOdometry:
         for k in self.active:
             if k > newest.id:
                 self.keyframes[k].G = se3_orthonormalize(self.keyframes[k].G @ correction)
-        if flows:
-            self._edge_flow.update(flows)
         if job.warmup:
             self.initialized = True
         elif share < self.cfg.min_valid_fraction:
@@ -588,8 +623,6 @@ class VisualOdometry:
             b.flow_from_prev = None
         b.prior_step = None  # (PoseNet's step was from r)
         self.operator.forget(r.id)
-        for e in [e for e in self._edge_flow if r.id in e]:
-            del self._edge_flow[e]
         T_a_r = (a.G @ se3_inv(r.G)).numpy()
         for n in range(len(self.records) - 1, -1, -1):  # r's frame and those tracked against it
             rec = self.records[n]

@@ -61,3 +61,21 @@ def test_first_look_runs_plain_dis_and_recomputes_measure_the_residual(images):
     moved = induced + 1.0
     again = {p: op.targets(images, EDGES, moved)[0] for p, op in ops.items()}
     assert not np.allclose(again[True], again[False], atol=1e-3)
+
+
+def test_remeasure_runs_every_edge_prewarped_and_leaves_the_cache_alone(images):
+    """The final global BA's measurement: every edge afresh from the estimate, prewarped like a
+    window recompute, while the window's cache keeps what it had."""
+    induced = np.full((len(EDGES), 12, 40, 2), 0.5, np.float32)
+    op = DisFlowOperator(8)
+    window_first, _ = op.targets(images, EDGES, induced)
+    cached = {k: v[1].copy() for k, v in op._cache.items()}
+    calls = op.flow_calls
+    fresh, weights = op.remeasure(images, EDGES, induced)  # an estimate the cache has seen: no recompute there
+    assert op.flow_calls == calls + len(EDGES)  # one DIS per edge, both directions per pair
+    assert {k: v[1] for k, v in op._cache.items()}.keys() == cached.keys()
+    assert all(np.array_equal(op._cache[k][1], v) for k, v in cached.items())
+    assert (weights > 0).any()
+    # prewarped (the window's first look is plain DIS from the same start): a different measurement
+    assert not np.allclose(fresh, window_first, atol=1e-3)
+    assert np.array_equal(fresh, DisFlowOperator(8).remeasure(images, EDGES, induced)[0])  # deterministic

@@ -1,6 +1,7 @@
 """The VO facade on rendered drives and on awkward input."""
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,7 +11,9 @@ from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
-from sginit_ros.frontend.vo import Status, VisualOdometry
+from sginit_ros.frontend.vo import Status, VisualOdometry, _path_length, _scaled_about_first
+from sginit_ros.geometry.lie import se3_exp
+from sginit_ros.geometry.projective import induced_flow
 
 SMALL = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2)
 
@@ -117,25 +120,54 @@ def test_chained_flow_is_never_a_keyframes_stored_array(urban):
     assert np.array_equal(stored, kept)
 
 
-def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge(urban):
+def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge_and_the_scale(urban):
     cfg = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, final_global_ba=True)
     vo = VisualOdometry(cfg)
     for f in urban:
         vo.track(f)
     ids = sorted(vo.keyframes)
-    gauge = [vo.keyframes[k].G.clone() for k in ids[:2]]
+    first = vo.keyframes[ids[0]].G.clone()
+    length = _path_length(torch.stack([vo.keyframes[k].G for k in ids]))
     before = vo.finish().T_world_cam
     report = vo.refine_globally()
     assert report is not None and report.iterations > 0
     assert report.cost_after < report.cost_before  # the window's estimate is not the global optimum
     after = vo.finish().T_world_cam
     assert np.isfinite(after).all() and not np.allclose(after, before)
-    for k, G in zip(ids[:2], gauge):
-        assert torch.equal(vo.keyframes[k].G, G)  # the two oldest poses hold gauge and scale
-    plain = VisualOdometry(SMALL)
-    for f in list(urban)[:12]:
-        plain.track(f)
-    assert plain.refine_globally() is None and not plain._edge_flow  # off by default: nothing kept
+    assert torch.equal(vo.keyframes[ids[0]].G, first)  # the gauge
+    assert _path_length(torch.stack([vo.keyframes[k].G for k in ids])) == pytest.approx(length, rel=1e-9)
+    gt = urban.gt_poses
+    assert trajectory_errors(gt, after)["ate_sim3"] < 1.2 * trajectory_errors(gt, before)["ate_sim3"]
+
+
+def test_scaling_the_map_about_the_first_camera_keeps_every_flow():
+    G = torch.stack([se3_exp(torch.tensor(xi, dtype=torch.float64)) for xi in
+                     ([0.1, -0.2, 0.3, 0.05, 0.1, -0.02], [0.5, 0.1, -0.4, -0.03, 0.2, 0.1], [0.9, 0.3, 0.2, 0.1, -0.1, 0.3])])
+    disp = torch.rand(3, 6, 8, dtype=torch.float64) + 0.2
+    K = torch.tensor([5.0, 5.0, 4.0, 3.0], dtype=torch.float64)
+    G2, disp2 = _scaled_about_first(G, disp, 2.5)
+    assert torch.allclose(G2[0], G[0]) and torch.allclose(G2[:, :3, :3], G[:, :3, :3])
+    assert _path_length(G2) == pytest.approx(2.5 * _path_length(G))
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        assert torch.allclose(induced_flow(G[i:i + 1], G[j:j + 1], disp[i:i + 1], K),
+                              induced_flow(G2[i:i + 1], G2[j:j + 1], disp2[i:i + 1], K), atol=1e-9)
+
+
+def test_retired_keyframes_keep_their_image_only_within_the_global_ba_reach(urban):
+    def retired_with_image(cfg, keep_depth=True):
+        vo = VisualOdometry(cfg, keep_retired_depth=keep_depth)
+        for f in urban:
+            vo.track(f)
+        retired = sorted(k for k in vo.keyframes if k not in vo.active)
+        assert len(retired) >= 3
+        return [k for k in retired if vo.keyframes[k].image is not None], retired, vo
+
+    kept, _, plain = retired_with_image(SMALL)
+    assert kept == [] and plain.refine_globally() is None  # off by default: nothing kept for it
+    kept, retired, _ = retired_with_image(replace(SMALL, final_global_ba=True, global_ba_keyframes=2))
+    assert kept == retired[-2:]
+    kept, _, _ = retired_with_image(replace(SMALL, final_global_ba=True), keep_depth=False)
+    assert kept == []  # live (vo_node): no depth to refine them with, so no image either
 
 
 def test_background_mapping_queues_keyframes_for_the_mapper(urban):
