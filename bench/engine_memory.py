@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """VO engine memory over a long drive, as JSON: resident memory (RSS) of this process
 at checkpoints, keyframes so far and frames/s of the engine alone (rendering is not
-timed), so "memory flat between 500 and 2000 frames" (issue 4) can be checked.
+timed), so "memory flat between 500 and 2000 frames" (issue 4) can be checked. With
+--set frontend.final_global_ba=true the run ends with the global BA (peak RSS includes it).
 
 A drive of --loop-frames frames is rendered once and played forwards and backwards
 (the camera stops and reverses at each end), so the frames and the renderer take fixed
@@ -74,6 +75,9 @@ def main() -> None:
             checkpoints.append({"frames": n + 1, "rss_mb": rss, "rss_after_trim_mb": round(rss_mb(os.getpid()), 1),
                                 "keyframes": vo.keyframe_count, "engine_fps": round((n + 1) / engine_s, 2)})
             print(json.dumps(checkpoints[-1]), flush=True)
+    t = time.perf_counter()
+    refined = vo.refine_globally()  # with frontend.final_global_ba: its peak is in peak_rss_mb
+    global_ba_s = round(time.perf_counter() - t, 1) if refined is not None else None
     traj = vo.finish()
     err = trajectory_errors(source.gt_poses[order], traj.T_world_cam)
     growth = None
@@ -85,7 +89,7 @@ def main() -> None:
                       "overrides": overrides, "live": args.live,
                       "checkpoints": checkpoints, "rss_growth_mb_per_1000_frames": growth,
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-                      "lost": vo.lost_count, "ate_sim3": round(err["ate_sim3"], 3),
+                      "global_ba_s": global_ba_s, "lost": vo.lost_count, "ate_sim3": round(err["ate_sim3"], 3),
                       "ate_sim3_pct": round(100 * err["ate_sim3"] / max(err["path_length_m"], 1e-9), 3)}, indent=2))
 
 

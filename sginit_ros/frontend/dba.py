@@ -23,6 +23,9 @@ MIN_DISP, MAX_DISP = 1e-3, 1e3
 BACKTRACK = (1.0, 0.5, 0.25)  # step lengths tried before a step is rejected
 
 
+SCHUR_CHUNK = 512  # slot pairs per step of the Schur complement's assembly
+
+
 @dataclass
 class BAParams:
     iterations: int = 2
@@ -178,6 +181,7 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
         C += alpha * ok
         bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
     Ej = (WJj * Jd[..., None]).sum(2)  # (E, n, 6)
+    del proj, Jj, WJj, WJt  # (E, n, 2, 6) each: freed before the coupling blocks are built
     Ei = -(Ej @ Ad)
     Cinv = 1.0 / C
     if not M:
@@ -189,7 +193,12 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     # Schur complement S = H - sum_k B_k^T C_k^-1 B_k over the slot pairs sharing a depth map.
     p, q = (slot_k[:, None] == slot_k[None, :]).nonzero(as_tuple=True)
     CB = B * Cinv[slot_k][..., None]
-    S = H_blocks.index_add_(0, slot_var[p] * M + slot_var[q], -torch.bmm(CB[p].transpose(1, 2), B[q]))
+    # In chunks of pairs: each gathers two (n, 6) blocks (a global BA over 200 keyframes has ~5000
+    # pairs, 0.9 GB at once); index_add_ keeps the order of its sources, so the sums are unchanged
+    S = H_blocks
+    for c in range(0, len(p), SCHUR_CHUNK):
+        pc, qc = p[c:c + SCHUR_CHUNK], q[c:c + SCHUR_CHUNK]
+        S.index_add_(0, slot_var[pc] * M + slot_var[qc], -torch.bmm(CB[pc].transpose(1, 2), B[qc]))
     rhs = g.reshape(M, 6).index_add(0, slot_var, -torch.einsum("snd,sn->sd", B, (Cinv * bz)[slot_k]))
     dxi = _solve(_dense(S, M), rhs.reshape(6 * M), lm, params.ep)
     if dxi is None:

@@ -85,3 +85,21 @@ def test_huber_loss_resists_confident_outliers_that_least_squares_follows():
 
     least_squares, huber = pose_error(0.0), pose_error(0.5)
     assert huber < 0.25 * least_squares, (least_squares, huber)
+
+
+def test_the_schur_complement_in_chunks_sums_the_same(monkeypatch):
+    """A global BA assembles its Schur complement in chunks of slot pairs (bounded memory);
+    the result must be the one-step assembly's, bit for bit (index_add_ keeps source order)."""
+    from sginit_ros.frontend import dba
+
+    K, G, disp, ii, jj, targets, weights = _scene(N=7)
+    g = torch.Generator().manual_seed(1)
+    G0 = G.clone()
+    G0[1:] = se3_exp(torch.randn(6, 6, dtype=D, generator=g) * 0.03) @ G[1:]
+    fixed = torch.tensor([True] + [False] * 6)
+    results = {}
+    for chunk in (100000, 7):
+        monkeypatch.setattr(dba, "SCHUR_CHUNK", chunk)
+        results[chunk] = dense_ba(G0, disp * 1.2, K, ii, jj, targets, weights, fixed, BAParams(iterations=3))
+    assert torch.equal(results[7][0], results[100000][0]) and torch.equal(results[7][1], results[100000][1])
+    assert not torch.equal(results[7][0], G0)  # (it moved)
