@@ -107,11 +107,7 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None):
         if progress:
             progress(frame.index)
     t = time.perf_counter()
-    if log and cfg.frontend.final_global_ba:
-        fe = cfg.frontend
-        log(f"final global BA: newest {min(fe.global_ba_keyframes, vo.keyframe_count)} keyframes, edges up to "
-            f"{fe.global_ba_edge_radius} apart, {fe.global_ba_rounds} rounds")
-    vo.refine_globally()  # a no-op unless frontend.final_global_ba
+    vo.refine_globally(log)  # a no-op unless frontend.final_global_ba
     trajectory = vo.finish()
     finish_ms = 1000 * (time.perf_counter() - t)
     timing = {

@@ -33,7 +33,7 @@ class PoseNetOdometry:
         self._indices.append(frame.index)
         return TrackResult(frame.index, frame.stamp_ns, self._pose.copy(), len(self._poses) == 1, Status.TRACKING)
 
-    def refine_globally(self):
+    def refine_globally(self, log=None):
         """No bundle adjustment here, so nothing to refine (VisualOdometry's final global BA)."""
         return None
 

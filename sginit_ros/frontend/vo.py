@@ -317,7 +317,7 @@ class VisualOdometry:
                           np.array([r.is_keyframe for r in self.records], dtype=bool),
                           np.array([r.index for r in self.records], dtype=np.int64))
 
-    def refine_globally(self):
+    def refine_globally(self, log=None):
         """DROID-style final global BA over the current session's newest keyframes
         (frontend.global_ba_keyframes): a denser graph than the window's (every pair up to
         global_ba_edge_radius apart), each edge's flow measured afresh by the update operator
@@ -325,15 +325,18 @@ class VisualOdometry:
         path length kept. The extra edges tie each step's length to more than one neighbour, which
         the window's chain cannot (kitti_seq_a ATE-dagger 0.074 -> 0.04 m; docs/RESULTS.md).
         Needs frontend.final_global_ba (retired keyframes keep their image then); returns the
-        last round's BAReport, or None when there is nothing to refine."""
-        if not self.cfg.final_global_ba or not self.initialized:
+        last round's BAReport, or None when there is nothing to refine. log(str): told of each
+        round (a refinement over 200 keyframes takes about a minute on 2 cores)."""
+        if not self.cfg.final_global_ba:
             return None
         self.map_pending()
         with self._lock:
             ids = sorted(k for k, kf in self.keyframes.items()
                          if kf.session == self.session and kf.disp is not None and kf.image is not None)
             ids = ids[-self.cfg.global_ba_keyframes:]
-            if len(ids) < 3:
+            if not self.initialized or len(ids) < 3:
+                if log:
+                    log(f"final global BA: skipped, the map is not initialised ({len(ids)} keyframes)")
                 return None
             r = self.cfg.global_ba_edge_radius
             pairs = [(n, m) for n in range(len(ids)) for m in range(len(ids)) if n != m and abs(n - m) <= r]
@@ -355,7 +358,10 @@ class VisualOdometry:
             grid = pixel_grid(*self.grid_hw)
             measure = getattr(self.operator, "remeasure", self.operator.targets)
             report = None
-            for _ in range(self.cfg.global_ba_rounds):
+            for n_round in range(self.cfg.global_ba_rounds):
+                if log:
+                    log(f"final global BA: round {n_round + 1}/{self.cfg.global_ba_rounds}, {len(ids)} keyframes, "
+                        f"{len(edges)} edges")
                 induced = (project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid).coords - grid).numpy()
                 targets, weights = measure(images, edges, induced.astype(np.float32))
                 G, disp, report = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(),

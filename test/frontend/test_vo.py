@@ -129,8 +129,10 @@ def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge_and_the_scale(urban
     first = vo.keyframes[ids[0]].G.clone()
     length = _path_length(torch.stack([vo.keyframes[k].G for k in ids]))
     before = vo.finish().T_world_cam
-    report = vo.refine_globally()
+    told = []
+    report = vo.refine_globally(log=told.append)
     assert report is not None and report.iterations > 0
+    assert len(told) == cfg.global_ba_rounds and "round 3/3" in told[-1]  # (progress on long runs)
     assert report.cost_after < report.cost_before  # the window's estimate is not the global optimum
     after = vo.finish().T_world_cam
     assert np.isfinite(after).all() and not np.allclose(after, before)
