@@ -347,7 +347,7 @@ class VisualOdometry:
             disp = torch.stack([self.keyframes[k].disp for k in ids]).double()
             # Only the oldest pose is fixed: a second fixed one would impose the warm-up's first step
             # length on the whole graph (default on fast seeds 1/3: ATE-dagger 0.75/0.48% -> 1.34/1.43%
-            # with it, 0.28/0.21% without). The damping holds the scale; path length is restored after.
+            # with it, 0.28/0.21% without). The damping holds the scale; each round restores the path length.
             fixed = torch.zeros(len(ids), dtype=torch.bool)
             fixed[0] = True
             length_before = _path_length(G)
