@@ -83,7 +83,6 @@ def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
     from sginit_ros.pipeline import build_vo, run_vo
 
     vo, traj, timing, statuses = run_vo(drive, cfg, vo=build_vo(cfg, priors))
-    seconds = sum(timing["frame_ms"]) / 1000 + timing["finish_ms"] / 1000
     lost = statuses.get("lost", 0)
     err = trajectory_errors(drive.gt_poses, traj.T_world_cam)
     pct = 100 * err["ate_sim3"] / max(err["path_length_m"], 1e-9)
@@ -91,7 +90,7 @@ def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
             # what is left of ATE-dagger with the true step lengths: the rest is scale drift
             "ate_sim3_true_step_lengths": round(err["ate_sim3_true_step_lengths"], 4),
             "lost_frames": int(lost), "failed": bool(pct > FAILURE_PCT or lost > 0),
-            "fps": round(len(traj.stamps_ns) / max(seconds, 1e-9), 2)}
+            "fps": round(timing["fps_end_to_end"], 2)}
 
 
 def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = None, progress=None,

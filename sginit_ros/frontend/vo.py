@@ -103,6 +103,12 @@ class _MappingJob:
     prior: torch.Tensor | None
 
 
+def _band_pairs(count: int, radius: int) -> list[tuple[int, int]]:
+    """Index pairs (n, m), n != m, at most radius apart, in row order: the warm-up's and the
+    global BA's graph over `count` keyframes."""
+    return [(n, m) for n in range(count) for m in range(max(0, n - radius), min(count, n + radius + 1)) if m != n]
+
+
 def _path_length(G: torch.Tensor) -> float:
     """Length of the path through the camera centres of world->camera poses (N, 4, 4)."""
     centres = -(G[:, :3, :3].transpose(1, 2) @ G[:, :3, 3:])[..., 0]
@@ -338,8 +344,7 @@ class VisualOdometry:
                 if log:
                     log(f"final global BA: skipped, the map is not initialised ({len(ids)} keyframes)")
                 return None
-            r = self.cfg.global_ba_edge_radius
-            pairs = [(n, m) for n in range(len(ids)) for m in range(len(ids)) if n != m and abs(n - m) <= r]
+            pairs = _band_pairs(len(ids), self.cfg.global_ba_edge_radius)
             edges = [(ids[n], ids[m]) for n, m in pairs]
             ii, jj = torch.tensor([n for n, _ in pairs]), torch.tensor([m for _, m in pairs])
             images = {k: self.keyframes[k].image for k in ids}
@@ -347,7 +352,8 @@ class VisualOdometry:
             disp = torch.stack([self.keyframes[k].disp for k in ids]).double()
             # Only the oldest pose is fixed: a second fixed one would impose the warm-up's first step
             # length on the whole graph (default on fast seeds 1/3: ATE-dagger 0.75/0.48% -> 1.34/1.43%
-            # with it, 0.28/0.21% without). The damping holds the scale; each round restores the path length.
+            # with it, 0.28/0.21% without). The damping holds the scale; the path length is restored after
+            # the last round.
             fixed = torch.zeros(len(ids), dtype=torch.bool)
             fixed[0] = True
             length_before = _path_length(G)
@@ -362,10 +368,8 @@ class VisualOdometry:
                 if log:
                     log(f"final global BA: round {n_round + 1}/{self.cfg.global_ba_rounds}, {len(ids)} keyframes, "
                         f"{len(edges)} edges")
-                induced = (project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid).coords - grid).numpy()
-                targets, weights = measure(images, edges, induced.astype(np.float32))
-                G, disp, report = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(),
-                                           torch.from_numpy(weights).double(), fixed, params)
+                G, disp, _, report = self._round(G, disp, ii, jj, grid, lambda induced: measure(images, edges, induced),
+                                                 fixed, params)
             G, disp = _scaled_about_first(G, disp, length_before / max(_path_length(G), 1e-12))
             for n, k in enumerate(ids):
                 kf = self.keyframes[k]
@@ -529,10 +533,8 @@ class VisualOdometry:
         if warmup:
             if self.cfg.warmup_depth_scale:
                 self._warmup_poses_to_depth_scale()
-            r = self.cfg.init_edge_radius
             ids = self.active
-            self.edges = [(a, b) for n, a in enumerate(ids) for m, b in enumerate(ids)
-                          if a != b and abs(n - m) <= r]
+            self.edges = [(ids[n], ids[m]) for n, m in _band_pairs(len(ids), self.cfg.init_edge_radius)]
         else:
             for kid in pending:
                 if kid not in self.active:
@@ -575,15 +577,23 @@ class VisualOdometry:
         # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
         hint = None if getattr(self.initializer, "induces_edge_flow", False) else self._chain_flow
         for _ in range(job.rounds):
-            proj = project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid)
-            induced = (proj.coords - grid).numpy().astype(np.float32)
-            targets, weights = self.operator.targets(job.images, edges, induced, hint)
-            tw = torch.from_numpy(weights).double()
-            G, disp, _ = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, job.fixed,
-                                  self.ba_params, job.prior)
+            G, disp, tw, _ = self._round(G, disp, ii, jj, grid,
+                                         lambda induced: self.operator.targets(job.images, edges, induced, hint),
+                                         job.fixed, self.ba_params, job.prior)
             if new_edges:
                 valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
         return G, disp, valid_share
+
+    def _round(self, G, disp, ii, jj, grid, measure, fixed, params: BAParams, prior=None):
+        """One round of the optimisation: the flow the estimate induces on every edge ->
+        measure(induced) -> (targets, weights) -> dense BA. Returns poses, depths, the weights
+        (torch) and the BA report."""
+        induced = (project_edges(G[ii], G[jj], disp[ii], self.K_ba, grid).coords - grid).numpy().astype(np.float32)
+        targets, weights = measure(induced)
+        tw = torch.from_numpy(weights).double()
+        G, disp, report = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed, params,
+                                   prior)
+        return G, disp, tw, report
 
     def _apply_mapping(self, job: "_MappingJob", G, disp, share: float) -> None:
         """Under the state lock: write the optimised window back. Keyframes the frontend
