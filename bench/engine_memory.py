@@ -27,7 +27,7 @@ from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.pipeline import build_vo
-from sginit_ros.ros.allocator import release_free_memory
+from sginit_ros.allocator import release_free_memory
 
 
 def ping_pong(n: int, total: int) -> np.ndarray:

@@ -23,7 +23,7 @@ MIN_DISP, MAX_DISP = 1e-3, 1e3
 BACKTRACK = (1.0, 0.5, 0.25)  # step lengths tried before a step is rejected
 
 
-SCHUR_CHUNK = 512  # slot pairs per step of the Schur complement's assembly
+SCHUR_CHUNK = 64  # depth maps per step of the Schur complement's assembly (bounded memory)
 
 
 @dataclass
@@ -180,7 +180,7 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
         ok = prior_ok.reshape(N, n).to(dt)
         C += alpha * ok
         bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
-    Ej = (WJj * Jd[..., None]).sum(2)  # (E, n, 6)
+    Ej = WJj[:, :, 0] * Jd[:, :, 0, None] + WJj[:, :, 1] * Jd[:, :, 1, None]  # (E, n, 6)
     del proj, Jj, WJj, WJt  # (E, n, 2, 6) each: freed before the coupling blocks are built
     Ei = -(Ej @ Ad)
     Cinv = 1.0 / C
@@ -190,15 +190,10 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     # so it is kept as one (n, 6) block per (depth map, free pose) pair ("slot") instead
     # of a dense (N, n, 6M) array.
     slot_k, slot_var, B = _coupling_slots(Ei, Ej, ii, var[ii], var[jj], M)
-    # Schur complement S = H - sum_k B_k^T C_k^-1 B_k over the slot pairs sharing a depth map.
-    p, q = (slot_k[:, None] == slot_k[None, :]).nonzero(as_tuple=True)
-    CB = B * Cinv[slot_k][..., None]
-    # In chunks of pairs: each gathers two (n, 6) blocks (a global BA over 200 keyframes has ~5000
-    # pairs, 0.9 GB at once); index_add_ keeps the order of its sources, so the sums are unchanged
-    S = H_blocks
-    for c in range(0, len(p), SCHUR_CHUNK):
-        pc, qc = p[c:c + SCHUR_CHUNK], q[c:c + SCHUR_CHUNK]
-        S.index_add_(0, slot_var[pc] * M + slot_var[qc], -torch.bmm(CB[pc].transpose(1, 2), B[qc]))
+    # Schur complement S = H - sum_k B_k^T C_k^-1 B_k: per depth map k, its slots side by side
+    # as one (n, 6 S) matrix, so all of k's slot pairs come from one product (gathering two (n, 6)
+    # blocks per pair instead cost more than the rest of the step)
+    S = _subtract_depth_coupling(H_blocks, B, slot_k, slot_var, Cinv, M)
     rhs = g.reshape(M, 6).index_add(0, slot_var, -torch.einsum("snd,sn->sd", B, (Cinv * bz)[slot_k]))
     dxi = _solve(_dense(S, M), rhs.reshape(6 * M), lm, params.ep)
     if dxi is None:
@@ -231,12 +226,38 @@ def _coupling_slots(Ei, Ej, ii, vi, vj, M):
     """The pose-depth coupling blocks of every edge (Ei for its source pose, Ej for its
     target pose, both on the source's depth map), summed per (depth map, free pose):
     returns each slot's depth map, pose index and (n, 6) block."""
-    a_ok, b_ok = vi >= 0, vj >= 0
-    k = torch.cat([ii[a_ok], ii[b_ok]])
-    v = torch.cat([vi[a_ok], vj[b_ok]])
-    keys, inverse = torch.unique(k * M + v, return_inverse=True)
-    B = torch.zeros(len(keys), *Ei.shape[1:], dtype=Ei.dtype).index_add_(0, inverse, torch.cat([Ei[a_ok], Ej[b_ok]]))
+    # a fixed pose (index -1) gets key -1, a dummy slot dropped at the end: no masked copies of Ei, Ej
+    key_i = torch.where(vi >= 0, ii * M + vi, -1)
+    key_j = torch.where(vj >= 0, ii * M + vj, -1)
+    keys, inverse = torch.unique(torch.cat([key_i, key_j]), return_inverse=True)
+    B = torch.zeros(len(keys), *Ei.shape[1:], dtype=Ei.dtype)
+    B.index_add_(0, inverse[:len(ii)], Ei).index_add_(0, inverse[len(ii):], Ej)
+    if len(keys) and keys[0] < 0:
+        keys, B = keys[1:], B[1:]
     return keys // M, keys % M, B
+
+
+def _subtract_depth_coupling(H_blocks, B, slot_k, slot_var, Cinv, M):
+    """H_blocks (M*M, 6, 6) minus, for every depth map k, B_k^T diag(Cinv_k) B_k over k's slots
+    (B: (slots, n, 6), grouped by slot_k ascending, as _coupling_slots returns them)."""
+    first = torch.searchsorted(slot_k, slot_k)  # each slot's rank among its depth map's slots
+    rank = torch.arange(len(slot_k)) - first
+    S_max = int(rank.max()) + 1 if len(rank) else 0
+    maps = torch.unique(slot_k)
+    n = B.shape[1]
+    for c in range(0, len(maps), SCHUR_CHUNK):
+        chunk = maps[c:c + SCHUR_CHUNK]
+        mask = (slot_k >= chunk[0]) & (slot_k <= chunk[-1])
+        row = torch.searchsorted(chunk, slot_k[mask])  # the slot's depth map within the chunk
+        X = torch.zeros(len(chunk), n, S_max, 6, dtype=B.dtype)
+        X[row, :, rank[mask]] = B[mask]
+        X = X.reshape(len(chunk), n, 6 * S_max)
+        blocks = ((X * Cinv[chunk][..., None]).transpose(1, 2) @ X).reshape(len(chunk), S_max, 6, S_max, 6)
+        # every (slot p, slot q) pair on the same depth map
+        r, rk, var = row, rank[mask], slot_var[mask]
+        p, q = (r[:, None] == r[None, :]).nonzero(as_tuple=True)
+        H_blocks.index_add_(0, var[p] * M + var[q], -blocks[r[p], rk[p], :, rk[q], :])
+    return H_blocks
 
 
 def _solve(A: torch.Tensor, b: torch.Tensor, lm: float, ep: float) -> torch.Tensor | None:

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import torch
 
+from sginit_ros.allocator import reuse_freed_memory
 from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame, resize_frame
 from sginit_ros.frontend.dba import BAParams, dense_ba
@@ -128,6 +129,7 @@ class VisualOdometry:
     def __init__(self, cfg: FrontendConfig | None = None, initializer: Initializer | None = None,
                  operator=None, background_mapping: bool = False, keep_retired_depth: bool = True):
         self.cfg = cfg or FrontendConfig()
+        reuse_freed_memory()  # the BA's MB-sized tensors, without a page fault per page per step
         self.background_mapping = background_mapping
         # False (vo_node): a keyframe leaving the window keeps its pose only. Its depth (7.7 kB at
         # 192x640, ~120 MB an hour live) is needed only for keyframes.npz and the final global BA.

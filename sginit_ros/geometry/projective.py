@@ -67,11 +67,14 @@ def project_edges(G_i: torch.Tensor, G_j: torch.Tensor, disp_i: torch.Tensor, in
     b = fy * inv_z  # dv/dY
     au = -a * X * inv_z  # du/dZ
     bv = -b * Y * inv_z  # dv/dZ
-    zero = torch.zeros_like(Zs)
-    # d(u, v)/d(v_j, w_j): the projection Jacobian times dP/dxi = [d I | -skew(P)].
-    row_u = torch.stack([a * d, zero, au * d, au * Y, a * Z - au * X, -a * Y], -1)
-    row_v = torch.stack([zero, b * d, bv * d, bv * Y - b * Z, -bv * X, b * X], -1)
-    out.J_j = torch.stack([row_u, row_v], -2)  # (E, h, w, 2, 6)
+    # d(u, v)/d(v_j, w_j): the projection Jacobian times dP/dxi = [d I | -skew(P)], written
+    # entry by entry into one tensor (stacking rows copied every entry twice more)
+    J = torch.empty(*Zs.shape, 2, 6, dtype=Zs.dtype, device=Zs.device)
+    for col, (ju, jv) in enumerate(((a * d, 0.0), (0.0, b * d), (au * d, bv * d), (au * Y, bv * Y - b * Z),
+                                    (a * Z - au * X, -bv * X), (-a * Y, b * X))):
+        J[..., 0, col] = ju
+        J[..., 1, col] = jv
+    out.J_j = J  # (E, h, w, 2, 6)
     # A left perturbation of G_i acts on the point in frame j through -Ad(G_ji).
     if jacobian_i:
         out.J_i = -(out.J_j.reshape(E, -1, 6) @ se3_adjoint(G_ji)).reshape(E, h, w, 2, 6)

@@ -98,7 +98,7 @@ def _make_node_class():
     from sginit_ros.data.frame import DataError, Frame
     from sginit_ros.data.ros_types import stamp_to_ns
     from sginit_ros.pipeline import build_vo, set_engine_threads
-    from sginit_ros.ros.allocator import release_free_memory
+    from sginit_ros.allocator import release_free_memory
     from sginit_ros.ros.convert import camera_info_to_K, image_from_msg
     from sginit_ros.ros.outputs import OutputPublisher
     from sginit_ros.ros.params import declare_config

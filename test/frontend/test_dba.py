@@ -88,7 +88,7 @@ def test_huber_loss_resists_confident_outliers_that_least_squares_follows():
 
 
 def test_the_schur_complement_in_chunks_sums_the_same(monkeypatch):
-    """A global BA assembles its Schur complement in chunks of slot pairs (bounded memory);
+    """A global BA assembles its Schur complement in chunks of depth maps (bounded memory);
     the result must be the one-step assembly's, bit for bit (index_add_ keeps source order)."""
     from sginit_ros.frontend import dba
 
@@ -98,8 +98,46 @@ def test_the_schur_complement_in_chunks_sums_the_same(monkeypatch):
     G0[1:] = se3_exp(torch.randn(6, 6, dtype=D, generator=g) * 0.03) @ G[1:]
     fixed = torch.tensor([True] + [False] * 6)
     results = {}
-    for chunk in (100000, 7):
+    for chunk in (100000, 2):
         monkeypatch.setattr(dba, "SCHUR_CHUNK", chunk)
         results[chunk] = dense_ba(G0, disp * 1.2, K, ii, jj, targets, weights, fixed, BAParams(iterations=3))
-    assert torch.equal(results[7][0], results[100000][0]) and torch.equal(results[7][1], results[100000][1])
-    assert not torch.equal(results[7][0], G0)  # (it moved)
+    assert torch.equal(results[2][0], results[100000][0]) and torch.equal(results[2][1], results[100000][1])
+    assert not torch.equal(results[2][0], G0)  # (it moved)
+
+
+def test_a_gauss_newton_step_solves_the_full_normal_equations():
+    """The Schur-complement step (slots per depth map, fixed poses left out) equals the solve of
+    the whole (6M + N h w) system, built here from project_edges' per-pixel Jacobians."""
+    from sginit_ros.frontend import dba
+    from sginit_ros.geometry.projective import pixel_grid
+
+    N, h, w = 5, 6, 10
+    K, G, disp, ii, jj, targets, weights = _scene(N=N, h=h, w=w)
+    g = torch.Generator().manual_seed(3)
+    G0 = G.clone()
+    G0[1:] = se3_exp(torch.randn(N - 1, 6, dtype=D, generator=g) * 0.02) @ G[1:]
+    d0 = disp * (1 + 0.1 * torch.rand(disp.shape, dtype=D, generator=g))
+    weights = weights * (0.5 + torch.rand(weights.shape, dtype=D, generator=g))
+    fixed = torch.tensor([True, False, True, False, False])  # a fixed pose inside the graph too
+    free = (~fixed).nonzero().flatten()
+    var = torch.full((N,), -1, dtype=torch.long)
+    var[free] = torch.arange(len(free))
+    M, n = len(free), h * w
+    params = BAParams(lm=0.0, ep=1e-10, depth_damping=1e-10)
+    dxi, dd = dba._gauss_newton_step(G0, d0, K, ii, jj, targets, weights, pixel_grid(h, w), var, M, params, 0.0,
+                                     None, None, 0.0)
+
+    proj = project_edges(G0[ii], G0[jj], d0[ii], K, jacobians=True)
+    J = torch.zeros(len(ii), n, 2, 6 * M + N * n, dtype=D)
+    for e, (i, j) in enumerate(zip(ii.tolist(), jj.tolist())):
+        for k, Jk in ((i, proj.J_i[e]), (j, proj.J_j[e])):
+            if var[k] >= 0:
+                J[e, :, :, 6 * var[k]:6 * var[k] + 6] = Jk.reshape(n, 2, 6)
+        J[e, torch.arange(n), :, 6 * M + i * n + torch.arange(n)] = proj.J_d[e].reshape(n, 2)
+    W = (weights * proj.valid[..., None]).reshape(-1)
+    J = J.reshape(-1, 6 * M + N * n)
+    r = (targets - proj.coords).reshape(-1)
+    H = J.T @ (W[:, None] * J) + 1e-10 * torch.eye(J.shape[1], dtype=D)
+    full = torch.linalg.solve(H, J.T @ (W * r))
+    assert torch.allclose(dxi, full[:6 * M], rtol=1e-6, atol=1e-9)
+    assert torch.allclose(dd.reshape(-1), full[6 * M:], rtol=1e-6, atol=1e-9)
