@@ -30,7 +30,7 @@ def _libc():
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None
-        return libc if libc is not None and hasattr(libc, "malloc_trim") and hasattr(libc, "mallopt") else None
+        return libc if libc is not None and hasattr(libc, "malloc_trim") else None
     except OSError:
         return None
 
@@ -44,7 +44,7 @@ def reuse_freed_memory() -> bool:
     setting either threshold turns glibc's adaptive one off, so both are set). Returns whether
     the allocator is tuned."""
     global _tuned
-    if _LIBC is None:
+    if _LIBC is None or not hasattr(_LIBC, "mallopt"):  # (release_free_memory needs only malloc_trim)
         return False
     if not _tuned:
         _tuned = bool(_LIBC.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
