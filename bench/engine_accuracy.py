@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """VO engine accuracy and speed, as JSON: ATE (scale-only), ATE-dagger (Sim(3)),
 ATE-dagger as % of path, keyframes, frames/s of the engine (frames are rendered or
-decoded before timing), peak RSS (the frames included), per sequence, plus medians per preset.
+decoded before timing; the final global BA, when configured, is timed too), peak RSS (the frames
+included), per sequence, plus medians per preset.
 
 Sequences: synthetic presets (rendered in memory; seeds 1-3 are the benchmark
 seeds, never used to train the priors) and ../shared/data/kitti_seq_a.
@@ -9,6 +10,7 @@ Targets (issue 4): urban 200 frames ATE-dagger <= 1% of path; kitti_seq_a
 ATE-dagger <= 0.05 m and scale-only <= 0.40 m; >= 10 frames/s at 192x640.
 
   .venv/bin/python bench/engine_accuracy.py --presets urban --seeds 1 2 3 --frames 200 --kitti
+  .venv/bin/python bench/engine_accuracy.py ... --global-ba fast    (as `sginit run --global-ba fast`)
 """
 import argparse
 import json
@@ -17,6 +19,7 @@ import statistics
 import time
 from pathlib import Path
 
+from sginit_ros.cli import GLOBAL_BA_PROFILES
 from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.pipeline import build_vo
@@ -30,6 +33,7 @@ def run(source, cfg) -> dict:
     t = time.perf_counter()
     for frame in frames:
         vo.track(frame)
+    vo.refine_globally()  # a no-op unless frontend.final_global_ba
     traj = vo.finish()
     seconds = time.perf_counter() - t
     err = trajectory_errors(source.gt_poses, traj.T_world_cam)
@@ -47,10 +51,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--kitti", action="store_true", help="also ../shared/data/kitti_seq_a")
     ap.add_argument("--set", nargs="*", default=[], help="config overrides KEY=VALUE (YAML values)")
+    ap.add_argument("--global-ba", choices=sorted(GLOBAL_BA_PROFILES), default=None,
+                    help="finish each run with the final global BA of `sginit run --global-ba PROFILE`")
     args = ap.parse_args()
     import yaml
 
-    overrides = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)}
+    overrides = dict(GLOBAL_BA_PROFILES[args.global_ba]) if args.global_ba else {}
+    overrides.update({k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)})
     cfg = from_flat(overrides, base=SginitConfig())
     size = (cfg.frontend.image_height, cfg.frontend.image_width)
     from sginit_ros.data.synthetic import SyntheticSource

@@ -36,6 +36,7 @@ vo_node:
       huber_px: 0.5          # Huber threshold of the BA flow residuals (BA-grid px; 0 = least squares)
       flow_preset: medium    # DIS preset of the update operator
       motion_filter_preset: ultrafast
+      flow_threads: 0        # edges the update operator measures at once (0 = auto: 2 in batch runs, 1 in vo_node)
       flow_prewarp: true     # recomputed edges: DIS measures the residual against the image warped by the estimate
       fb_sigma: 0.5          # forward-backward consistency scale (px)
       photo_sigma: 12.0      # photometric error scale (grey levels)
@@ -46,6 +47,7 @@ vo_node:
       global_ba_edge_radius: 2  # its edges: every pair up to this many keyframes apart
       global_ba_rounds: 3     # rounds of (flow measured afresh from the estimate -> BA)
       global_ba_iterations: 4  # Gauss-Newton iterations per round
+      global_ba_reuse_px: 0.0  # > 0: round 1 keeps the window's flow of an edge whose induced flow moved less (BA px)
       keyframe_removal_px: 0.0  # > 0: drop a keyframe whose neighbours are < 2x this apart
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe

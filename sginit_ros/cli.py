@@ -25,6 +25,14 @@ def _progress(total: int, desc: str):
         bar.close()
 
 
+# `sginit run --global-ba PROFILE`: the frontend settings it stands for (full: the configured rounds,
+# 3 by default, every edge measured afresh)
+GLOBAL_BA_PROFILES = {
+    "full": {"frontend.final_global_ba": True},
+    "fast": {"frontend.final_global_ba": True, "frontend.global_ba_rounds": 1, "frontend.global_ba_reuse_px": 0.5},
+}
+
+
 def _size(text: str) -> tuple[int, int]:
     from sginit_ros.geometry.camera import parse_size
 
@@ -128,9 +136,11 @@ def _add_run(sub):
     p.add_argument("--adapt-priors", type=int, default=0, metavar="STEPS",
                    help="first fine-tune the priors self-supervised on this recording for STEPS steps (writes "
                         "OUT/adapted_priors.pt and its CSV log; priors modes only)")
-    p.add_argument("--global-ba", action="store_true",
-                   help="finish with a global BA over a denser keyframe graph (frontend.final_global_ba): lower "
-                        "ATE, about half the frames/s end to end (docs/RESULTS.md)")
+    p.add_argument("--global-ba", nargs="?", const="full", default=None, choices=sorted(GLOBAL_BA_PROFILES),
+                   help="finish with a global BA over a denser keyframe graph (frontend.final_global_ba): lower ATE. "
+                        "full (the default): frontend.global_ba_rounds rounds (3), every edge measured afresh, "
+                        "about 0.55x the frames/s end to end on kitti_seq_a; fast: 1 round that keeps the window's flow where the "
+                        "estimate has barely moved, 0.84x there (median 11.4 frames/s; docs/RESULTS.md)")
     p.add_argument("--config", type=Path, default=None, help="YAML configuration (params.yaml form or bare tree)")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     p.set_defaults(func=_cmd_run)
@@ -149,7 +159,7 @@ def _cmd_run(args) -> int:
     if args.size:
         overrides["frontend.image_height"], overrides["frontend.image_width"] = args.size
     if args.global_ba:
-        overrides["frontend.final_global_ba"] = True
+        overrides.update(GLOBAL_BA_PROFILES[args.global_ba])
     cfg = from_flat(overrides, base=cfg)
     source = open_source(args.input, args.sequence, args.camera, args.image_topic)
     with _progress(len(source), "sginit run") as step:

@@ -57,6 +57,9 @@ class FrontendConfig:
     # confidence misses consistent-but-wrong matches (least squares: fast seed 1 ATE† 5.5% -> 2.7%, kitti_seq_a 0.14 -> 0.07 m)
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
     motion_filter_preset: str = "ultrafast"
+    flow_threads: int = 0  # the update operator measures this many edges (or an edge's two directions) at once,
+    # each thread with its own DIS; 0 = auto: 2 in batch runs (kitti_seq_a --global-ba fast: 1.3x the frames/s),
+    # 1 in vo_node, where the tracking thread competes (fast 1 latency 39 -> 31-38 ms); the numbers do not change
     flow_prewarp: bool = True  # when the update operator recomputes an edge, DIS measures the residual flow against
     # the image warped by the current estimate's induced flow (a first look runs plain DIS from its start): DIS reads
     # large flows short even from the true start (urban pair 4 frames apart: median error 0.83 -> 0.27 px);
@@ -73,6 +76,8 @@ class FrontendConfig:
     global_ba_edge_radius: int = 2  # denser than the window's graph: a step's length is tied to more than one neighbour
     global_ba_rounds: int = 3  # rounds of (update operator -> BA); ATE-dagger kept falling over 3 (docs/RESULTS.md)
     global_ba_iterations: int = 4  # Gauss-Newton iterations per round
+    global_ba_reuse_px: float = 0.0  # > 0: round 1 keeps the window's last flow of an edge whose induced flow has
+    # moved less than this since (mean, BA px); later rounds measure all. `sginit run --global-ba fast` sets 0.5
     keyframe_removal_px: float = 0.0  # > 0: after a window round the third-newest keyframe is removed when its
     # neighbours are closer than twice this (DROID's distance, BA-grid px; DROID: 4.0); 0 = never
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
@@ -140,7 +145,7 @@ class SginitConfig:
         for name in ("flow_preset", "motion_filter_preset"):
             if getattr(fe, name) not in ("ultrafast", "fast", "medium"):
                 raise ConfigError(f"frontend.{name} must be ultrafast, fast or medium, got {getattr(fe, name)!r}")
-        for name in ("depth_prior_weight", "keyframe_removal_px"):
+        for name in ("depth_prior_weight", "keyframe_removal_px", "global_ba_reuse_px"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
         for name in ("global_ba_keyframes", "global_ba_iterations"):
@@ -149,6 +154,8 @@ class SginitConfig:
         for name in ("global_ba_edge_radius", "global_ba_rounds"):
             if getattr(fe, name) < 1:
                 raise ConfigError(f"frontend.{name} must be >= 1, got {getattr(fe, name)}")
+        if fe.flow_threads < 0:
+            raise ConfigError(f"frontend.flow_threads must be >= 0 (0 = auto), got {fe.flow_threads}")
         if fe.flow_recompute_window < 0:
             raise ConfigError(f"frontend.flow_recompute_window must be >= 0, got {fe.flow_recompute_window}")
         if fe.window_keyframes < fe.warmup_keyframes:

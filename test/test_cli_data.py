@@ -96,6 +96,13 @@ def test_run_on_a_bag_writes_every_output(synth_dir, venv_bin, tmp_path):
                    "--global-ba")
     assert refined.returncode == 0 and "final global BA" in refined.stderr, refined.stderr
     assert "final_global_ba: true" in (tmp_path / "gba" / "config.yaml").read_text()
+    fast = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "fast"), "--size", "96x320",
+                "--global-ba", "fast")
+    assert fast.returncode == 0 and "final global BA" in fast.stderr, fast.stderr
+    written = (tmp_path / "fast" / "config.yaml").read_text()
+    assert "global_ba_rounds: 1" in written and "global_ba_reuse_px: 0.5" in written
+    wrong = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "gba0"), "--global-ba", "quick")
+    assert wrong.returncode == 2 and "fast" in wrong.stderr
     sginit = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "r2"), "--init", "sginit")
     assert sginit.returncode == 2 and "priors" in sginit.stderr
 

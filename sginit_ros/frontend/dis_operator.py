@@ -10,6 +10,8 @@ with the same interface.
 """
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Protocol
@@ -31,8 +33,9 @@ class UpdateOperator(Protocol):
     def forget(self, keyframe_id: int) -> None:
         """Drop what is cached for a keyframe that left the graph."""
 
-    # Optional: remeasure(images, edges, induced) -> (targets, weights), every edge afresh from the
-    # estimate, nothing cached (the final global BA uses it where given, else targets()).
+    # Optional: remeasure(images, edges, induced, reuse_px) -> (targets, weights), every edge afresh
+    # from the estimate (but those whose cached look started within reuse_px of it), nothing cached;
+    # the final global BA uses it where given, else targets().
 
 
 @dataclass
@@ -43,6 +46,7 @@ class DisParams:
     recompute_threshold: float = 0.25  # BA-grid pixels of change in the induced flow
     recompute_window: int = 0  # > 0: edges between older keyframes keep their flow (ids grow with time)
     prewarp: bool = True  # a recomputed edge's DIS measures the residual after warping by the initial flow
+    threads: int = 1  # edges (or an edge's two directions) measured at once, each thread with its own DIS
 
 
 def make_dis(preset: str) -> cv2.DISOpticalFlow:
@@ -61,7 +65,9 @@ class DisFlowOperator:
     def __init__(self, downsample: int, params: DisParams | None = None):
         self.s = int(downsample)
         self.p = params or DisParams()
-        self.dis = make_dis(self.p.preset)
+        self._local = threading.local()  # a DIS object keeps per-call buffers: one per thread
+        self._dis()  # an unknown preset fails here
+        self._pool = _shared_pool(self.p.threads) if self.p.threads > 1 else None
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.flow_calls = 0
 
@@ -86,15 +92,24 @@ class DisFlowOperator:
         self._measure(images, edges, induced, todo, targets, weights, hint, cache=True)
         return targets, weights
 
-    def remeasure(self, images, edges, induced):
+    def remeasure(self, images, edges, induced, reuse_px: float = 0.0):
         """targets() for every edge afresh, each against the second image warped by the
         estimate's induced flow, caching nothing (the final global BA: its estimate is
-        already good, and the cache serves the window)."""
+        already good, and the cache serves the window). reuse_px > 0: an edge whose cached
+        measurement was made from an induced flow within reuse_px (mean, BA px) of this one
+        keeps it (the window's last look at it, from nearly the same start)."""
         E = len(edges)
         h, w = induced.shape[1:3]
         targets = np.zeros((E, h, w, 2), np.float32)
         weights = np.zeros((E, h, w, 2), np.float32)
-        self._measure(images, edges, induced, range(E), targets, weights, None, cache=False)
+        todo = []
+        for e, key in enumerate(edges):
+            cached = self._cache.get(key) if reuse_px > 0 else None
+            if cached is not None and np.abs(cached[0] - induced[e]).mean() < reuse_px:
+                targets[e], weights[e] = cached[1], cached[2]
+            else:
+                todo.append(e)
+        self._measure(images, edges, induced, todo, targets, weights, None, cache=False)
         return targets, weights
 
     def _measure(self, images, edges, induced, todo, targets, weights, hint, cache: bool) -> None:
@@ -102,6 +117,7 @@ class DisFlowOperator:
         is in the graph too; fills targets and weights in place."""
         index = {key: e for e, key in enumerate(edges)}
         done = set()
+        jobs = []  # (e, back, i, j, init_f, init_b, prewarp)
         for e in todo:
             if e in done:
                 continue
@@ -119,16 +135,35 @@ class DisFlowOperator:
             # A first look runs plain DIS from its start (the residual against an image warped by a
             # start not yet checked did worse: 16 drives, docs/RESULTS.md); later looks, from the
             # BA's own estimate, measure the residual against the warped image
-            (t_f, w_f), (t_b, w_b) = self._pair(images[i], images[j], init_f, init_b, self.p.prewarp and seen)
-            targets[e], weights[e] = t_f, w_f
+            jobs.append((e, back, i, j, init_f, init_b, self.p.prewarp and seen))
             done.add(e)
+            if back is not None:
+                done.add(back)
+        for (e, back, i, j, _, _, _), ((t_f, w_f), (t_b, w_b)) in zip(jobs, self._pairs(images, jobs)):
+            targets[e], weights[e] = t_f, w_f
             if cache:
                 self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
             if back is not None:
                 targets[back], weights[back] = t_b, w_b
-                done.add(back)
                 if cache:
                     self._cache[(j, i)] = (induced[back].copy(), t_b, w_b)
+
+    def _pairs(self, images, jobs) -> list:
+        """_pair of every job, in order: the jobs spread over the threads, or a lone job's two
+        directions (the same numbers as one thread: each call is independent of the others)."""
+        self.flow_calls += 2 * len(jobs)
+        if self._pool is None:
+            return [self._pair(images[i], images[j], f, b, pw) for _, _, i, j, f, b, pw in jobs]
+        if len(jobs) == 1:
+            _, _, i, j, init_f, init_b, prewarp = jobs[0]
+            a, b = images[i], images[j]
+            fwd = self._pool.submit(self._flow, a, b, init_f, prewarp)
+            bwd = self._pool.submit(self._flow, b, a, init_b, prewarp)
+            f, r = fwd.result(), bwd.result()
+            red_f = self._pool.submit(self._reduce, a, b, f, r)
+            red_b = self._pool.submit(self._reduce, b, a, r, f)
+            return [(red_f.result(), red_b.result())]
+        return list(self._pool.map(lambda job: self._pair(images[job[2]], images[job[3]], *job[4:]), jobs))
 
     def _settled(self, edges) -> list[bool]:
         """Per edge: both ends older than the newest recompute_window keyframes of the graph."""
@@ -141,21 +176,27 @@ class DisFlowOperator:
     def _pair(self, img_i, img_j, init_ij, init_ji, prewarp):
         f = self._flow(img_i, img_j, init_ij, prewarp)
         b = self._flow(img_j, img_i, init_ji, prewarp)
-        self.flow_calls += 2
         return self._reduce(img_i, img_j, f, b), self._reduce(img_j, img_i, b, f)
 
     def _flow(self, img_a, img_b, init_ab, prewarp):
         """DIS flow a->b from an initial flow (never written to: OpenCV's calc overwrites its
         flow argument in place, and callers pass cached flows)."""
         init_ab = np.array(init_ab, dtype=np.float32, copy=True)
+        dis = self._dis()
         if not prewarp:
-            return self.dis.calc(img_a, img_b, init_ab)
+            return dis.calc(img_a, img_b, init_ab)
         # DIS matches translated 8x8 patches: under the zoom and shear of a large flow it reads
         # the flow short even from the true start; b warped by the initial flow removes most of
         # that deformation, and DIS measures the (small) remainder
         warped = sample_at(img_b, full_grid(*img_a.shape[:2]) + init_ab)
-        residual = self.dis.calc(img_a, warped, np.zeros_like(init_ab))
+        residual = dis.calc(img_a, warped, np.zeros_like(init_ab))
         return compose_flows(residual, init_ab)
+
+    def _dis(self) -> cv2.DISOpticalFlow:
+        dis = getattr(self._local, "dis", None)
+        if dis is None:
+            dis = self._local.dis = make_dis(self.p.preset)
+        return dis
 
     def _reduce(self, img_a, img_b, f_ab, f_ba):
         """Confidence of flow a->b and its reduction to the BA grid."""
@@ -167,6 +208,12 @@ class DisFlowOperator:
         conf = np.exp(-(fb2 / np.float32(self.p.fb_sigma ** 2) + (photo / np.float32(self.p.photo_sigma)) ** 2))
         conf *= inside
         return pool_to_grid(xy, conf.astype(np.float32, copy=False), self.s)
+
+
+@lru_cache(maxsize=None)
+def _shared_pool(threads: int) -> ThreadPoolExecutor:
+    """One pool per thread count for the process: operators come and go with every reset."""
+    return ThreadPoolExecutor(threads, thread_name_prefix="dis")
 
 
 @lru_cache(maxsize=4)

@@ -155,7 +155,7 @@ class VisualOdometry:
     def _reset_state(self) -> None:
         self.operator = self._operator_arg or DisFlowOperator(
             self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma, self.cfg.flow_recompute_px,
-                               self.cfg.flow_recompute_window, self.cfg.flow_prewarp))
+                               self.cfg.flow_recompute_window, self.cfg.flow_prewarp, self.cfg.flow_threads or 2))
         self.keyframes: dict[int, Keyframe] = {}
         self.active: list[int] = []
         self.edges: list[tuple[int, int]] = []
@@ -364,13 +364,15 @@ class VisualOdometry:
             params = BAParams(iterations=self.cfg.global_ba_iterations, lm=1e-5, ep=1e-2, prior_weight=0.0,
                               huber_px=self.cfg.huber_px)
             grid = pixel_grid(*self.grid_hw)
-            measure = getattr(self.operator, "remeasure", self.operator.targets)
             report = None
             for n_round in range(self.cfg.global_ba_rounds):
                 if log:
                     log(f"final global BA: round {n_round + 1}/{self.cfg.global_ba_rounds}, {len(ids)} keyframes, "
                         f"{len(edges)} edges")
-                G, disp, _, report = self._round(G, disp, ii, jj, grid, lambda induced: measure(images, edges, induced),
+                # round 1 may keep the window's last look at an edge; later rounds start from a
+                # better estimate than any look the window took
+                reuse_px = self.cfg.global_ba_reuse_px if n_round == 0 else 0.0
+                G, disp, _, report = self._round(G, disp, ii, jj, grid, self._global_measure(images, edges, reuse_px),
                                                  fixed, params)
             G, disp = _scaled_about_first(G, disp, length_before / max(_path_length(G), 1e-12))
             for n, k in enumerate(ids):
@@ -378,6 +380,12 @@ class VisualOdometry:
                 kf.G = G[n].clone()
                 kf.disp = disp[n].to(kf.disp.dtype, copy=True)
             return report
+
+    def _global_measure(self, images, edges, reuse_px: float):
+        remeasure = getattr(self.operator, "remeasure", None)
+        if remeasure is None:  # an operator without it: its targets() (with its own cache)
+            return lambda induced: self.operator.targets(images, edges, induced)
+        return lambda induced: remeasure(images, edges, induced, reuse_px)
 
     def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]:
         """(stamp_ns, current refined T_world_cam) of the newest `last` keyframes, oldest first."""
@@ -489,13 +497,18 @@ class VisualOdometry:
             kf.image = None
         kf.G = kf.G.clone()
         kf.disp = kf.disp.to(torch.float32, copy=True) if self.keep_retired_depth else None
-        self.operator.forget(kid)
-        if for_global_ba:  # only the images the global BA can still reach
-            self._retired_with_image.append(kid)
-            while len(self._retired_with_image) > self.cfg.global_ba_keyframes:
-                old = self.keyframes.get(self._retired_with_image.popleft())
-                if old is not None:
-                    old.image = None
+        if not for_global_ba:
+            self.operator.forget(kid)
+            return
+        # only the images (and the operator's last looks at the edges, ~46 kB each at 192x640)
+        # the global BA can still reach
+        self._retired_with_image.append(kid)
+        while len(self._retired_with_image) > self.cfg.global_ba_keyframes:
+            old_id = self._retired_with_image.popleft()
+            self.operator.forget(old_id)
+            old = self.keyframes.get(old_id)
+            if old is not None:
+                old.image = None
 
     def _run_depth_priors(self) -> None:
         """DepthNet for the queued keyframes whose run track() deferred, outside the state

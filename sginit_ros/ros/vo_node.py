@@ -109,6 +109,12 @@ def _make_node_class():
             super().__init__("vo_node", **kwargs)
             self.cfg: SginitConfig = declare_config(self)
             set_engine_threads(self.cfg, auto=1)
+            # DIS on one thread too: the tracking thread must not wait behind the mapper's flow threads
+            self.cfg.frontend.flow_threads = self.cfg.frontend.flow_threads or 1
+            import torch
+
+            self.get_logger().info(f"engine: init {self.cfg.init.mode}, {torch.get_num_threads()} torch thread(s), "
+                                   f"{self.cfg.frontend.flow_threads} DIS thread(s), on {self.cfg.device}")
             if self.cfg.background_mapping:
                 # The tracking thread re-takes the GIL after every torch / OpenCV call; with the
                 # mapper busy in Python it waited up to the 5 ms switch interval each time.

@@ -79,3 +79,39 @@ def test_remeasure_runs_every_edge_prewarped_and_leaves_the_cache_alone(images):
     # prewarped (the window's first look is plain DIS from the same start): a different measurement
     assert not np.allclose(fresh, window_first, atol=1e-3)
     assert np.array_equal(fresh, DisFlowOperator(8).remeasure(images, EDGES, induced)[0])  # deterministic
+
+
+@pytest.mark.parametrize("edges", [EDGES, EDGES[:2]], ids=["three pairs", "one pair"])
+def test_threads_give_the_numbers_of_one_thread(images, edges):
+    """Several pairs spread over the threads; a lone pair's two directions run at once."""
+    induced = np.full((len(edges), 12, 40, 2), 0.5, np.float32)
+    induced[::2] += np.arange(len(edges) // 2, dtype=np.float32)[:, None, None, None]  # each pair its own start
+    serial, threaded = DisFlowOperator(8, DisParams(threads=1)), DisFlowOperator(8, DisParams(threads=2))
+    for op in (serial, threaded):  # a first look, then a prewarped recompute
+        op.targets(images, edges, induced)
+    one = serial.targets(images, edges, induced + 1.0)
+    two = threaded.targets(images, edges, induced + 1.0)
+    assert threaded.flow_calls == serial.flow_calls == 4 * (len(edges) // 2)
+    for a, b in zip(one, two):
+        assert np.array_equal(a, b)
+    assert not np.array_equal(one[0][0], one[0][1])  # (the edges differ: an order mix-up would show)
+
+
+def test_remeasure_keeps_a_cached_look_only_when_it_started_near_the_estimate(images):
+    """The global BA's first round: an edge the window measured from nearly this start keeps
+    that measurement; one whose induced flow has moved since is measured afresh."""
+    induced = np.full((len(EDGES), 12, 40, 2), 0.5, np.float32)
+    op = DisFlowOperator(8)
+    window, _ = op.targets(images, EDGES, induced)
+    now = induced.copy()
+    now[2:4] += 0.3  # pair (1, 2) moved 0.3 BA px; the others 0.01
+    now[:2] += 0.01
+    now[4:] += 0.01
+    calls = op.flow_calls
+    reused, _ = op.remeasure(images, EDGES, now, reuse_px=0.2)
+    assert op.flow_calls == calls + 2  # only the moved pair
+    for e in range(len(EDGES)):
+        assert np.array_equal(reused[e], window[e]) == (e not in (2, 3)), e
+    fresh, _ = op.remeasure(images, EDGES, now)  # reuse_px 0: every edge afresh
+    assert op.flow_calls == calls + 2 + len(EDGES)
+    assert np.array_equal(fresh[2:4], reused[2:4]) and not np.array_equal(fresh[:2], reused[:2])

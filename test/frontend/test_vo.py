@@ -166,8 +166,12 @@ def test_retired_keyframes_keep_their_image_only_within_the_global_ba_reach(urba
 
     kept, _, plain = retired_with_image(SMALL)
     assert kept == [] and plain.refine_globally() is None  # off by default: nothing kept for it
-    kept, retired, _ = retired_with_image(replace(SMALL, final_global_ba=True, global_ba_keyframes=2))
+    assert not any(k in edge for k in plain.keyframes if k not in plain.active for edge in plain.operator._cache)
+    kept, retired, vo = retired_with_image(replace(SMALL, final_global_ba=True, global_ba_keyframes=2))
     assert kept == retired[-2:]
+    # the operator's last looks at their edges stay too (the global BA's first round may keep them)
+    cached = {k for edge in vo.operator._cache for k in edge}
+    assert set(kept) <= cached and not cached & (set(retired) - set(kept))
     kept, _, _ = retired_with_image(replace(SMALL, final_global_ba=True), keep_depth=False)
     assert kept == []  # live (vo_node): no depth to refine them with, so no image either
 
