@@ -76,19 +76,7 @@ class DisFlowOperator:
             del self._cache[key]
 
     def targets(self, images, edges, induced, hint=None):
-        E = len(edges)
-        h, w = induced.shape[1:3]
-        targets = np.zeros((E, h, w, 2), np.float32)
-        weights = np.zeros((E, h, w, 2), np.float32)
-        todo = []
-        settled = self._settled(edges)
-        for e, key in enumerate(edges):
-            cached = self._cache.get(key)
-            if cached is not None and (settled[e] or
-                                       np.abs(cached[0] - induced[e]).mean() < self.p.recompute_threshold):
-                targets[e], weights[e] = cached[1], cached[2]
-            else:
-                todo.append(e)
+        targets, weights, todo = self._from_cache(edges, induced, self.p.recompute_threshold, self._settled(edges))
         self._measure(images, edges, induced, todo, targets, weights, hint, cache=True)
         return targets, weights
 
@@ -98,19 +86,26 @@ class DisFlowOperator:
         already good, and the cache serves the window). reuse_px > 0: an edge whose cached
         measurement was made from an induced flow within reuse_px (mean, BA px) of this one
         keeps it (the window's last look at it, from nearly the same start)."""
+        targets, weights, todo = self._from_cache(edges, induced, reuse_px, [False] * len(edges))
+        self._measure(images, edges, induced, todo, targets, weights, None, cache=False)
+        return targets, weights
+
+    def _from_cache(self, edges, induced, threshold: float, settled: list[bool]):
+        """Targets and weights with the cached look of every edge that is settled or whose
+        induced flow moved less than threshold (mean, BA px) since it; and the other edges'
+        indices, still to measure."""
         E = len(edges)
         h, w = induced.shape[1:3]
         targets = np.zeros((E, h, w, 2), np.float32)
         weights = np.zeros((E, h, w, 2), np.float32)
         todo = []
         for e, key in enumerate(edges):
-            cached = self._cache.get(key) if reuse_px > 0 else None
-            if cached is not None and np.abs(cached[0] - induced[e]).mean() < reuse_px:
+            cached = self._cache.get(key) if threshold > 0 or settled[e] else None
+            if cached is not None and (settled[e] or np.abs(cached[0] - induced[e]).mean() < threshold):
                 targets[e], weights[e] = cached[1], cached[2]
             else:
                 todo.append(e)
-        self._measure(images, edges, induced, todo, targets, weights, None, cache=False)
-        return targets, weights
+        return targets, weights, todo
 
     def _measure(self, images, edges, induced, todo, targets, weights, hint, cache: bool) -> None:
         """DIS for the edges `todo` (indices into edges), each with its reverse edge when that
