@@ -26,6 +26,7 @@ vo_node:
       ba_downsample: 8       # BA grid = working resolution / 8
       motion_threshold: 2.4  # mean flow in BA-grid pixels that makes a keyframe
       max_keyframe_gap: 4    # a moving camera gets a keyframe at least every 4 frames
+      min_keyframe_gap: 1    # after the warm-up, at most one keyframe per N frames (1 = no cap; 3 suits slow platforms)
       warmup_keyframes: 8
       window_keyframes: 12   # keyframes optimised together; older ones are frozen
       edge_radius: 1         # a new keyframe connects to this many previous ones
@@ -35,7 +36,7 @@ vo_node:
       ba_iterations: 2       # Gauss-Newton iterations per round
       huber_px: 0.5          # Huber threshold of the BA flow residuals (BA-grid px; 0 = least squares)
       flow_preset: medium    # DIS preset of the update operator
-      motion_filter_preset: ultrafast
+      motion_filter_preset: auto  # DIS preset deciding keyframes; auto: medium for sginit, ultrafast otherwise
       flow_threads: 0        # edges the update operator measures at once (0 = auto: 2 in batch runs, 1 in vo_node)
       flow_prewarp: true     # recomputed edges: DIS measures the residual against the image warped by the estimate
       fb_sigma: 0.5          # forward-backward consistency scale (px)

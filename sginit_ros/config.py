@@ -45,6 +45,9 @@ class FrontendConfig:
     ba_downsample: int = 8  # BA grid = working resolution / ba_downsample
     motion_threshold: float = 2.4  # mean flow (BA-grid px) that makes a new keyframe
     max_keyframe_gap: int = 4  # frames after which a moving camera gets a keyframe anyway
+    min_keyframe_gap: int = 1  # after the warm-up, at most one keyframe per this many frames (1 = no cap). 3 suits
+    # slow platforms (urban, 3 seeds, ATE-dagger medians: sginit 0.202 -> 0.051%, default 0.080 -> 0.052%) and fails
+    # fast motion (fast: sginit 0.304 -> 1.595%, default 0.480 -> 0.878%); docs/RESULTS.md, thirteenth stop
     warmup_keyframes: int = 8
     window_keyframes: int = 12  # keyframes optimised together; older ones are frozen
     edge_radius: int = 1  # new keyframes connect to this many previous ones, both directions (DIS is
@@ -56,7 +59,10 @@ class FrontendConfig:
     huber_px: float = 0.5  # Huber threshold of the BA's flow residuals (BA-grid px; 0 = least squares): DIS
     # confidence misses consistent-but-wrong matches (least squares: fast seed 1 ATE† 5.5% -> 2.7%, kitti_seq_a 0.14 -> 0.07 m)
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
-    motion_filter_preset: str = "ultrafast"
+    motion_filter_preset: str = "auto"  # DIS preset deciding keyframes: ultrafast | fast | medium | auto; auto = the
+    # initializer's: medium for sginit (16 drives, ATE-dagger medians against ultrafast: fast 0.675 -> 0.304%, urban
+    # 0.353 -> 0.202%, lowtexture 1.776 -> 0.432%, no failures), ultrafast for the other modes (default with medium:
+    # 2 failures of 16); docs/RESULTS.md, thirteenth stop
     flow_threads: int = 0  # the update operator measures this many edges (or an edge's two directions) at once,
     # each thread with its own DIS; 0 = auto: 2 in batch runs (kitti_seq_a --global-ba fast: 1.3x the frames/s),
     # 1 in vo_node, where the tracking thread competes (fast 1 latency 39 -> 31-38 ms); the numbers do not change
@@ -95,6 +101,8 @@ class FrontendConfig:
     depth_prior_weight: float = 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's
     # (0 = off); it ties the map's scale to the priors' and bakes DepthNet's errors in
 
+
+DIS_PRESETS = ("ultrafast", "fast", "medium")
 
 # default: DROID's (constant depth, last pose); default_cv: constant velocity; sginit: priors for
 # every keyframe; sginit_warmup_only: priors for the warm-up only (the paper's recipe);
@@ -139,12 +147,17 @@ class SginitConfig:
                 f"frontend.image_height/image_width ({fe.image_height}x{fe.image_width}) must be "
                 f"multiples of frontend.ba_downsample ({fe.ba_downsample})")
         for name in ("image_height", "image_width", "ba_downsample", "warmup_keyframes", "window_keyframes",
-                     "edge_radius", "init_edge_radius"):
+                     "edge_radius", "init_edge_radius", "min_keyframe_gap"):
             if getattr(fe, name) <= 0:
                 raise ConfigError(f"frontend.{name} must be positive, got {getattr(fe, name)}")
-        for name in ("flow_preset", "motion_filter_preset"):
-            if getattr(fe, name) not in ("ultrafast", "fast", "medium"):
-                raise ConfigError(f"frontend.{name} must be ultrafast, fast or medium, got {getattr(fe, name)!r}")
+        if fe.min_keyframe_gap > fe.max_keyframe_gap:
+            raise ConfigError(f"frontend.min_keyframe_gap ({fe.min_keyframe_gap}) must not exceed "
+                              f"frontend.max_keyframe_gap ({fe.max_keyframe_gap})")
+        if fe.flow_preset not in DIS_PRESETS:
+            raise ConfigError(f"frontend.flow_preset must be ultrafast, fast or medium, got {fe.flow_preset!r}")
+        if fe.motion_filter_preset not in DIS_PRESETS + ("auto",):
+            raise ConfigError("frontend.motion_filter_preset must be ultrafast, fast, medium or auto, "
+                              f"got {fe.motion_filter_preset!r}")
         for name in ("depth_prior_weight", "keyframe_removal_px", "global_ba_reuse_px"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")

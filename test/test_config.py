@@ -60,6 +60,14 @@ def test_range_checks():
         cfg.from_flat({"engine_threads": -1})
     with pytest.raises(cfg.ConfigError, match="flow_recompute_window"):
         cfg.from_flat({"frontend.flow_recompute_window": -2})
+    with pytest.raises(cfg.ConfigError, match="motion_filter_preset must be ultrafast, fast, medium or auto"):
+        cfg.from_flat({"frontend.motion_filter_preset": "slow"})
+    with pytest.raises(cfg.ConfigError, match="flow_preset must be ultrafast, fast or medium"):
+        cfg.from_flat({"frontend.flow_preset": "auto"})
+    with pytest.raises(cfg.ConfigError, match="min_keyframe_gap must be positive"):
+        cfg.from_flat({"frontend.min_keyframe_gap": 0})
+    with pytest.raises(cfg.ConfigError, match="must not exceed"):
+        cfg.from_flat({"frontend.min_keyframe_gap": 5})
 
 
 def test_params_file_for_other_node_rejected(tmp_path):

@@ -46,6 +46,8 @@ class DefaultInit:
     # A new edge's first DIS starts from the chained motion-filter flow, not from the flow a
     # constant-velocity pose induces (only a PoseNet pose is trusted for that).
     induces_edge_flow = False
+    # frontend.motion_filter_preset "auto" (medium gave this mode 2 failures on 16 drives)
+    motion_filter_preset = "ultrafast"
 
     def keyframe(self, image, history, shape, initialized) -> KeyframeInit:
         if not history:
@@ -108,6 +110,13 @@ class SGInit:
     @property
     def provides_pose(self) -> bool:
         return self.use_pose
+
+    @property
+    def motion_filter_preset(self) -> str:
+        """frontend.motion_filter_preset "auto": medium for the full SG-Init, whose motion filter
+        starts from the priors' flow (16 drives: fast 0.675 -> 0.304%, urban 0.353 -> 0.202% ATE-dagger
+        medians, docs/RESULTS.md); the ablations keep ultrafast, as measured in their table."""
+        return "medium" if self.use_depth and self.use_pose and not self.warmup_only else "ultrafast"
 
     @property
     def induces_edge_flow(self) -> bool:

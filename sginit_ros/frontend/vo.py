@@ -104,6 +104,14 @@ class _MappingJob:
     prior: torch.Tensor | None
 
 
+def motion_filter_preset(cfg: FrontendConfig, initializer) -> str:
+    """The motion filter's DIS preset: the configured one, or for "auto" the initializer's
+    (SG-Init's medium, whose first flows start from the priors; else ultrafast)."""
+    if cfg.motion_filter_preset != "auto":
+        return cfg.motion_filter_preset
+    return getattr(initializer, "motion_filter_preset", "ultrafast")
+
+
 def _band_pairs(count: int, radius: int) -> list[tuple[int, int]]:
     """Index pairs (n, m), n != m, at most radius apart, in row order: the warm-up's and the
     global BA's graph over `count` keyframes."""
@@ -143,7 +151,8 @@ class VisualOdometry:
         self._operator_arg = operator
         self.ba_params = BAParams(iterations=self.cfg.ba_iterations, prior_weight=self.cfg.depth_prior_weight,
                                   huber_px=self.cfg.huber_px)
-        self.motion_dis = make_dis(self.cfg.motion_filter_preset)
+        self.motion_filter_preset = motion_filter_preset(self.cfg, self.initializer)
+        self.motion_dis = make_dis(self.motion_filter_preset)
         self.reset()
 
     # ------------------------------------------------------------------ public
@@ -246,7 +255,7 @@ class VisualOdometry:
             if guess is not None:
                 init = np.ascontiguousarray(upsample_flow(guess, self.s, image.shape[:2]), dtype=np.float32)
         # (a fresh one: OpenCV's DIS object keeps state between calls without an initial flow)
-        dis = self.motion_dis if init is not None else make_dis(self.cfg.motion_filter_preset)
+        dis = self.motion_dis if init is not None else make_dis(self.motion_filter_preset)
         flow = dis.calc(last.image, image, init)
         self._mf_flow, self._mf_count = flow, self._mf_count + 1
         motion = float(np.hypot(flow[..., 0], flow[..., 1]).mean()) / self.s
@@ -259,6 +268,8 @@ class VisualOdometry:
         overdue = (self._mf_count >= self.cfg.max_keyframe_gap
                    and motion > 0.25 * self.cfg.motion_threshold)
         is_keyframe = motion >= self.cfg.motion_threshold or lost_flow or overdue
+        if self.initialized and self._mf_count < self.cfg.min_keyframe_gap:
+            is_keyframe = False  # a keyframe-rate cap: wider baselines for slow platforms (docs/RESULTS.md)
         if not is_keyframe:
             T_kf_cam = self._frame_pose(last, image, flow, check)
             self.records.append(_FrameRecord(frame.index, frame.stamp_ns, last.id, False, T_kf_cam))

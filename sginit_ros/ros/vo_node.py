@@ -123,7 +123,10 @@ def _make_node_class():
 
             needs_priors = self.cfg.init.mode in PRIOR_MODES or self.cfg.init.mode == "posenet_only"
             self.priors = load_priors(self.cfg) if needs_priors else None  # loaded once, not per reset
-            build_vo(self.cfg, self.priors)  # fail now, with the config error, not in the worker
+            probe = build_vo(self.cfg, self.priors)  # fail now, with the config error, not in the worker
+            if hasattr(probe, "motion_filter_preset"):  # (posenet_only has no motion filter)
+                self.get_logger().info(f"engine: motion filter DIS {probe.motion_filter_preset} "
+                                       f"(frontend.motion_filter_preset {self.cfg.frontend.motion_filter_preset})")
             self.done = threading.Event()  # set when a replay has ended
             self.counts = {"images": 0, "waiting_for_camera_info": 0, "malformed": 0, "frames": 0}
             self.K = None

@@ -216,3 +216,14 @@ def test_background_mapping_runs_depthnet_on_the_mapper_not_in_track(priors, mon
     assert all(k.depth_input is None and k.prior_disp is not None for k in waiting)
     expected = original(first, size=vo.grid_hw)[0, 0].double()
     assert torch.allclose(vo.keyframes[0].prior_disp, expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("mode, preset", [("default", "ultrafast"), ("default_cv", "ultrafast"), ("sginit", "medium"),
+                                          ("sginit_warmup_only", "ultrafast"), ("depth_only", "ultrafast"),
+                                          ("pose_only", "ultrafast")])
+def test_auto_motion_filter_preset_is_medium_for_sginit_only(priors, mode, preset):
+    vo = build_vo(_cfg(mode), None if mode.startswith("default") else priors)
+    assert vo.motion_filter_preset == preset
+    cfg = _cfg(mode)
+    cfg.frontend.motion_filter_preset = "fast"  # an explicit preset wins
+    assert build_vo(cfg, None if mode.startswith("default") else priors).motion_filter_preset == "fast"

@@ -253,6 +253,27 @@ def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban):
     assert plain.removed_keyframes == 0
 
 
+def _keyframe_gaps_after_warmup(cfg, drive):
+    vo = VisualOdometry(cfg)
+    frames = []
+    for f in drive:
+        r = vo.track(f)
+        if r.is_keyframe and vo.initialized:
+            frames.append(r.index)
+    return vo, np.diff(frames[1:])  # (the first is the warm-up's last keyframe)
+
+
+def test_min_keyframe_gap_caps_the_keyframe_rate_after_the_warmup(urban):
+    _, plain = _keyframe_gaps_after_warmup(SMALL, urban)
+    assert plain.min() < 3  # (this drive asks for keyframes closer than that)
+    vo, capped = _keyframe_gaps_after_warmup(replace(SMALL, min_keyframe_gap=3), urban)
+    assert len(capped) >= 3 and capped.min() >= 3
+    traj = vo.finish()
+    assert np.isfinite(traj.T_world_cam).all()
+    err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
+    assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
+
+
 def test_a_mapping_run_planned_before_a_reset_is_dropped(urban):
     vo = VisualOdometry(SMALL, background_mapping=True)
     frames = iter(urban)

@@ -73,6 +73,7 @@ def test_images_wait_for_camera_info_and_malformed_are_counted(ros_context, venv
         proc.terminate()
         out, _ = proc.communicate(timeout=20)
     assert "engine: init default, 1 torch thread(s), 1 DIS thread(s)" in out  # the live defaults
+    assert "engine: motion filter DIS ultrafast (frontend.motion_filter_preset auto)" in out
     assert "no camera_info yet on /t/camera_info" in out
     assert "skipping malformed image" in out
     warnings = [line for line in out.splitlines() if "skipping malformed image" in line]
