@@ -62,7 +62,9 @@ class FrontendConfig:
     motion_filter_preset: str = "auto"  # DIS preset deciding keyframes: ultrafast | fast | medium | auto; auto = the
     # initializer's: medium for sginit (16 drives, ATE-dagger medians against ultrafast: fast 0.675 -> 0.304%, urban
     # 0.353 -> 0.202%, lowtexture 1.776 -> 0.432%, no failures), ultrafast for the other modes (default with medium:
-    # 2 failures of 16); docs/RESULTS.md, thirteenth stop
+    # 2 failures of 16); docs/RESULTS.md, thirteenth stop. vo_node resolves auto to ultrafast unless it replays at
+    # full speed: the filter runs on its tracking thread (sginit, fast 1, 300 frames at 10 Hz: 27 drops of 300 with
+    # ultrafast, 82 with medium)
     flow_threads: int = 0  # the update operator measures this many edges (or an edge's two directions) at once,
     # each thread with its own DIS; 0 = auto: 2 in batch runs (kitti_seq_a --global-ba fast: 1.3x the frames/s),
     # 1 in vo_node, where the tracking thread competes (fast 1 latency 39 -> 31-38 ms); the numbers do not change

@@ -88,6 +88,17 @@ async def _worker_result(future, timeout: float):
     return future.result()
 
 
+def resolve_node_frontend(cfg: SginitConfig) -> None:
+    """The node's values for the frontend's auto settings (batch runs resolve them otherwise)."""
+    # DIS on one thread: the tracking thread must not wait behind the mapper's flow threads
+    cfg.frontend.flow_threads = cfg.frontend.flow_threads or 1
+    # The motion filter runs on the tracking thread: ultrafast when frames arrive in real time. Medium
+    # (the batch runs' auto for sginit) took sginit on fast 1 from 27 to 82 drops of 300 at 10 Hz. A
+    # full-speed replay keeps the batch choice, so it reproduces `sginit run`.
+    if cfg.frontend.motion_filter_preset == "auto" and not (cfg.replay_bag and cfg.replay_rate == 0):
+        cfg.frontend.motion_filter_preset = "ultrafast"
+
+
 def _make_node_class():
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.node import Node
@@ -109,8 +120,8 @@ def _make_node_class():
             super().__init__("vo_node", **kwargs)
             self.cfg: SginitConfig = declare_config(self)
             set_engine_threads(self.cfg, auto=1)
-            # DIS on one thread too: the tracking thread must not wait behind the mapper's flow threads
-            self.cfg.frontend.flow_threads = self.cfg.frontend.flow_threads or 1
+            configured_preset = self.cfg.frontend.motion_filter_preset
+            resolve_node_frontend(self.cfg)
             import torch
 
             self.get_logger().info(f"engine: init {self.cfg.init.mode}, {torch.get_num_threads()} torch thread(s), "
@@ -126,7 +137,7 @@ def _make_node_class():
             probe = build_vo(self.cfg, self.priors)  # fail now, with the config error, not in the worker
             if hasattr(probe, "motion_filter_preset"):  # (posenet_only has no motion filter)
                 self.get_logger().info(f"engine: motion filter DIS {probe.motion_filter_preset} "
-                                       f"(frontend.motion_filter_preset {self.cfg.frontend.motion_filter_preset})")
+                                       f"(frontend.motion_filter_preset {configured_preset})")
             self.done = threading.Event()  # set when a replay has ended
             self.counts = {"images": 0, "waiting_for_camera_info": 0, "malformed": 0, "frames": 0}
             self.K = None

@@ -1,0 +1,27 @@
+"""vo_node's own values for the frontend's auto settings (no DDS needed)."""
+import pytest
+
+from sginit_ros.config import SginitConfig, from_flat
+from sginit_ros.pipeline import build_vo
+from sginit_ros.priors.api import Priors
+from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
+from sginit_ros.ros.vo_node import resolve_node_frontend
+
+
+def _cfg(**flat):
+    return from_flat({"init.mode": "sginit", "frontend.image_height": 96, "frontend.image_width": 320, **flat},
+                     base=SginitConfig())
+
+
+@pytest.mark.parametrize("flat, preset, threads", [
+    ({}, "ultrafast", 1),  # live: the filter runs on the tracking thread
+    ({"replay_bag": "x.mcap", "replay_rate": 1.0}, "ultrafast", 1),  # a real-time replay is live too
+    ({"replay_bag": "x.mcap"}, "medium", 1),  # full speed: as `sginit run`, so the replay reproduces it
+    ({"frontend.motion_filter_preset": "fast", "frontend.flow_threads": 2}, "fast", 2),  # explicit values win
+])
+def test_node_resolves_the_motion_filter_and_flow_threads(flat, preset, threads):
+    cfg = _cfg(**flat)
+    resolve_node_frontend(cfg)
+    assert cfg.frontend.flow_threads == threads
+    vo = build_vo(cfg, Priors(new_checkpoint(PriorsMeta(height=64, width=192))))
+    assert vo.motion_filter_preset == preset
