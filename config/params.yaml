@@ -59,9 +59,11 @@ vo_node:
       warmup_flow_guess: false  # the motion filter starts from the priors' induced flow in the warm-up too
       warmup_depth_scale: false  # rescale the warm-up's translations to DepthNet's depth (photometric step-length search)
       depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (0 = off)
+      depth_scale_weight: 0.0  # beta of the DBA's depth-scale prior: holds each keyframe's depth at the priors' scale (0 = off)
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (sginit modes)
+      priors_precision: auto  # fp32 | bf16 | auto: bf16 on a CPU with native bf16 (AVX512-BF16 or AMX), else fp32
     output:
       path_max_length: 1024
       trajectory_dir: trajectories

@@ -106,7 +106,7 @@ def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = N
     needs = [m for m in suite.modes if m not in PRIOR_FREE_MODES]
     if needs and not priors:
         raise DataError(f"modes {', '.join(needs)} need --priors LABEL=CKPT")
-    loaded = {label: Priors.from_file(path, cfg.device) for label, path in priors.items()}
+    loaded = {label: Priors.from_file(path, cfg.device, cfg.init.priors_precision) for label, path in priors.items()}
     size = (cfg.frontend.image_height, cfg.frontend.image_width)
     rows = []
     for drive in _drives(suite, size, progress):

@@ -102,9 +102,15 @@ class FrontendConfig:
     # step-length search; PoseNet's steps read 2.3x short on `fast`)
     depth_prior_weight: float = 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's
     # (0 = off); it ties the map's scale to the priors' and bakes DepthNet's errors in
+    depth_scale_weight: float = 0.0  # beta of the DBA's depth-scale prior (0 = off): per keyframe with DepthNet's
+    # depth, the information-weighted mean of log(map / DepthNet inverse depth) is held at the warm-up's, which
+    # ties the map's scale to the priors' without taking DepthNet's shape. Off: only as good as DepthNet's scale
+    # (16 drives, beta 1, ATE-dagger medians: turns 0.808 -> 0.393%, but kitti_seq_a 0.157 -> 1.062%, lowtexture
+    # 0.432 -> 1.508%; docs/RESULTS.md, fourteenth stop)
 
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
+PRIORS_PRECISIONS = ("auto", "fp32", "bf16")  # the priors networks' arithmetic (sginit_ros.priors.api)
 
 # default: DROID's (constant depth, last pose); default_cv: constant velocity; sginit: priors for
 # every keyframe; sginit_warmup_only: priors for the warm-up only (the paper's recipe);
@@ -116,6 +122,9 @@ INIT_MODES = ("default", "default_cv", "sginit", "sginit_warmup_only", "depth_on
 class InitConfig:
     mode: str = "default"  # one of INIT_MODES
     priors_path: str = ""  # checkpoint file for the priors (sginit modes)
+    priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
+    # (AVX512-BF16 or AMX), else fp32 (2 cores: DepthNet 38 -> 24 ms, PoseNet 25 -> 17 ms; sginit +6-13% frames/s,
+    # ATE-dagger level; docs/RESULTS.md, fourteenth stop)
 
 
 @dataclass
@@ -160,7 +169,7 @@ class SginitConfig:
         if fe.motion_filter_preset not in DIS_PRESETS + ("auto",):
             raise ConfigError("frontend.motion_filter_preset must be ultrafast, fast, medium or auto, "
                               f"got {fe.motion_filter_preset!r}")
-        for name in ("depth_prior_weight", "keyframe_removal_px", "global_ba_reuse_px"):
+        for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
         for name in ("global_ba_keyframes", "global_ba_iterations"):
@@ -175,6 +184,9 @@ class SginitConfig:
             raise ConfigError(f"frontend.flow_recompute_window must be >= 0, got {fe.flow_recompute_window}")
         if fe.window_keyframes < fe.warmup_keyframes:
             raise ConfigError("frontend.window_keyframes must be >= frontend.warmup_keyframes")
+        if self.init.priors_precision not in PRIORS_PRECISIONS:
+            raise ConfigError(f"init.priors_precision must be one of {', '.join(PRIORS_PRECISIONS)}, "
+                              f"got {self.init.priors_precision!r}")
         if self.init.mode not in INIT_MODES:
             raise ConfigError(f"init.mode must be one of {', '.join(INIT_MODES)}, got {self.init.mode!r}")
         if self.replay_rate < 0:

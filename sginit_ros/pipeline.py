@@ -61,7 +61,7 @@ def load_priors(cfg: SginitConfig):
     if not cfg.init.priors_path:
         raise DataError(f"init mode {cfg.init.mode!r} needs a priors checkpoint: pass --priors CKPT "
                         "(config init.priors_path)")
-    return Priors.from_file(cfg.init.priors_path, cfg.device)
+    return Priors.from_file(cfg.init.priors_path, cfg.device, cfg.init.priors_precision)
 
 
 def set_engine_threads(cfg: SginitConfig, auto: int) -> None:

@@ -68,6 +68,10 @@ def test_range_checks():
         cfg.from_flat({"frontend.min_keyframe_gap": 0})
     with pytest.raises(cfg.ConfigError, match="must not exceed"):
         cfg.from_flat({"frontend.min_keyframe_gap": 5})
+    with pytest.raises(cfg.ConfigError, match="init.priors_precision must be one of auto, fp32, bf16"):
+        cfg.from_flat({"init.priors_precision": "fp16"})
+    with pytest.raises(cfg.ConfigError, match="depth_scale_weight must be >= 0"):
+        cfg.from_flat({"frontend.depth_scale_weight": float("nan")})
 
 
 def test_params_file_for_other_node_rejected(tmp_path):

@@ -4,7 +4,9 @@ Variables: keyframe poses G_k (world->camera) and per-pixel inverse depths d_k
 on the BA grid. Residuals: for every edge (i, j), the 2-channel difference
 between the target coordinates p*_ij (from the update operator) and the
 projection of frame i's pixels into frame j, weighted per pixel and channel.
-Optionally a prior residual alpha * (d - d_prior) on inverse depth.
+Optionally a prior residual alpha * (d - d_prior) on inverse depth, and a depth-scale
+prior: one residual per keyframe on the confidence-weighted mean of log(d / d_prior), which
+ties each depth map's scale (not its shape) to the priors'.
 
 Gauss-Newton / Levenberg-Marquardt; the depths form a block-diagonal system,
 eliminated by a Schur complement, so the solve is a dense 6M x 6M system over
@@ -33,6 +35,7 @@ class BAParams:
     ep: float = 0.1  # absolute damping of the pose system
     depth_damping: float = 1e-3  # keeps unobserved depths where they are
     prior_weight: float = 0.0  # alpha of the inverse-depth prior residual
+    scale_weight: float = 0.0  # beta of the depth-scale prior, per pixel of a depth map
     huber_px: float = 0.0  # > 0: Huber loss on each pixel's residual (BA-grid px), else least squares
     motion_only: bool = False
 
@@ -56,7 +59,56 @@ def robust_factor(r: torch.Tensor, huber_px: float) -> torch.Tensor | None:
     return torch.where(norm > huber_px, huber_px / norm.clamp(min=1e-12), torch.ones_like(norm))
 
 
-def _cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha, huber_px=0.0) -> float:
+def log_depth_information(poses, disps, intrinsics, ii, jj, weights, grid=None) -> torch.Tensor:
+    """(N, h w) how strongly the flows pin each pixel's log inverse depth: sum over the edges
+    leaving its map of weight * |d coords / d log d|^2. (Confidence alone is high where flow is
+    sure but parallax is small, e.g. far away, and says nothing of depth there.)"""
+    N = disps.shape[0]
+    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid, jacobians=True, jacobian_i=False)
+    w = weights * proj.valid[..., None]
+    per_edge = (w * proj.J_d ** 2).sum(-1) * disps[ii] ** 2
+    return torch.zeros(N, disps[0].numel(), dtype=disps.dtype).index_add_(0, ii, per_edge.reshape(len(ii), -1))
+
+
+@dataclass
+class ScalePrior:
+    """Per depth map k, the residual sqrt(beta n) * sum_p u_kp log(d_kp / q_kp): q the priors'
+    inverse depth, u the flows' information on log d_kp (log_depth_information) normalised to sum
+    1, n the pixels of a map. So it weighs the pixels whose depth the flows determine, and holds
+    the map's scale, not its shape. Its Jacobian in d_k is one row: a rank-1 term of k's block."""
+    target: torch.Tensor  # (N, n) q, 1 where a map has none
+    u: torch.Tensor  # (N, n) normalised information, 0 where a map has no prior
+    sqrt_beta: float
+
+    @classmethod
+    def build(cls, target: torch.Tensor | None, information: torch.Tensor, beta: float) -> "ScalePrior | None":
+        if target is None or beta <= 0:
+            return None
+        N, n = target.shape[0], target[0].numel()
+        q = target.reshape(N, n)
+        ok = torch.isfinite(q) & (q > 0)
+        info = information.reshape(N, n) * ok
+        total = info.sum(1, keepdim=True)
+        if not bool((total > 0).any()):
+            return None
+        u = torch.where(total > 0, info / total.clamp(min=1e-30), torch.zeros_like(info))
+        return cls(torch.where(ok, q, torch.ones_like(q)), u, (beta * n) ** 0.5)
+
+    def mean_log_ratio(self, disps: torch.Tensor) -> torch.Tensor:
+        """(N,) each map's weighted mean of log(d / q), 0 for maps without a prior."""
+        d = disps.reshape(self.u.shape)
+        return (self.u * torch.log(d / self.target)).sum(1)
+
+    def residual(self, disps: torch.Tensor) -> torch.Tensor:
+        return self.sqrt_beta * self.mean_log_ratio(disps)
+
+    def jacobian(self, disps: torch.Tensor) -> torch.Tensor:
+        """(N, n) each map's residual row."""
+        return self.sqrt_beta * self.u / disps.reshape(self.u.shape)
+
+
+def _cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha, huber_px=0.0,
+          scale: ScalePrior | None = None) -> float:
     proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid)
     w = weights * proj.valid[..., None]
     r = targets - proj.coords
@@ -67,16 +119,20 @@ def _cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha
     if prior is not None and alpha > 0:
         ok = torch.isfinite(prior) & (prior > 0)
         cost = cost + alpha * ((disps - prior)[ok] ** 2).sum()
+    if scale is not None:
+        cost = cost + (scale.residual(disps) ** 2).sum()
     return float(cost)
 
 
 def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor, ii: torch.Tensor,
              jj: torch.Tensor, targets: torch.Tensor, weights: torch.Tensor, fixed: torch.Tensor,
-             params: BAParams = BAParams(), prior: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor,
-                                                                                     BAReport]:
+             params: BAParams = BAParams(), prior: torch.Tensor | None = None,
+             scale_prior: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, BAReport]:
     """Refine poses (N,4,4) and disps (N,h,w); returns new tensors and a report.
 
     targets, weights: (E, h, w, 2); ii, jj: (E,) keyframe indices; fixed: (N,) bool.
+    prior, scale_prior: (N, h, w) inverse depths (NaN where a map has none) for the
+    prior_weight and scale_weight residuals.
     Never returns NaN: a degenerate or diverging step is rejected and reported.
     """
     poses = poses.clone()
@@ -95,12 +151,16 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
     if alpha > 0:
         prior = prior.to(dt)
         prior_ok = torch.isfinite(prior) & (prior > 0)
+    scale_term = None
+    if scale_prior is not None and params.scale_weight > 0 and not params.motion_only:
+        scale_term = ScalePrior.build(scale_prior.to(dt), log_depth_information(poses, disps, intrinsics, ii, jj,
+                                                                                weights, grid), params.scale_weight)
     var = torch.full((N,), -1, dtype=torch.long)
     free = (~fixed).nonzero().flatten()
     var[free] = torch.arange(len(free))
     M = len(free)
     report = BAReport(cost_before=_cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha,
-                                             params.huber_px),
+                                        params.huber_px, scale_term),
                       cost_after=float("nan"), iterations=0)
     if not torch.isfinite(torch.tensor(report.cost_before)):
         report.skipped = True
@@ -111,7 +171,7 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
     cost = report.cost_before
     for _ in range(params.iterations):
         step = _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid, var, M, params, lm,
-                                  prior, prior_ok, alpha)
+                                  prior, prior_ok, alpha, scale_term)
         if step is None:
             report.notes.append("singular system; step skipped")
             report.rejected_steps += 1
@@ -125,7 +185,7 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
                 new_poses[free] = se3_exp(scale * dxi.reshape(M, 6)) @ poses[free]
             new_disps = (disps + scale * dd.reshape(N, h, w)).clamp(MIN_DISP, MAX_DISP) if dd is not None else disps
             new_cost = _cost(new_poses, new_disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha,
-                             params.huber_px)
+                             params.huber_px, scale_term)
             if new_cost == new_cost and new_cost <= cost:
                 break
         report.iterations += 1
@@ -139,7 +199,7 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
 
 
 def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid, var, M, params: BAParams, lm,
-                       prior, prior_ok, alpha):
+                       prior, prior_ok, alpha, scale: ScalePrior | None = None):
     N, h, w = disps.shape
     n = h * w
     E = len(ii)
@@ -180,12 +240,28 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
         ok = prior_ok.reshape(N, n).to(dt)
         C += alpha * ok
         bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
+    # The scale prior adds a a^T to depth block k (a: its residual's row): with c = 1/diag,
+    # (diag + a a^T)^-1 = diag(c) - gamma v v^T, v = c a, gamma = 1 / (1 + a.v) (Sherman-Morrison).
+    rank1 = None
+    if scale is not None:
+        a = scale.jacobian(disps)
+        bz = bz - a * scale.residual(disps)[:, None]
+        v = a / C
+        rank1 = (v, 1.0 / (1.0 + (a * v).sum(1)))
     Ej = WJj[:, :, 0] * Jd[:, :, 0, None] + WJj[:, :, 1] * Jd[:, :, 1, None]  # (E, n, 6)
     del proj, Jj, WJj, WJt  # (E, n, 2, 6) each: freed before the coupling blocks are built
     Ei = -(Ej @ Ad)
     Cinv = 1.0 / C
+
+    def solve_depth(b):  # (block of depth maps)^-1 b, per map
+        x = Cinv * b
+        if rank1 is not None:
+            v, gamma = rank1
+            x = x - v * (gamma * (v * b).sum(1))[:, None]
+        return x
+
     if not M:
-        return torch.zeros(0, dtype=dt), Cinv * bz
+        return torch.zeros(0, dtype=dt), solve_depth(bz)
     # Pose-depth coupling per depth map k: only the poses of the edges leaving k touch it,
     # so it is kept as one (n, 6) block per (depth map, free pose) pair ("slot") instead
     # of a dense (N, n, 6M) array.
@@ -194,13 +270,18 @@ def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid,
     # as one (n, 6 S) matrix, so all of k's slot pairs come from one product (gathering two (n, 6)
     # blocks per pair instead cost more than the rest of the step)
     S = _subtract_depth_coupling(H_blocks, B, slot_k, slot_var, Cinv, M)
-    rhs = g.reshape(M, 6).index_add(0, slot_var, -torch.einsum("snd,sn->sd", B, (Cinv * bz)[slot_k]))
+    if rank1 is not None:  # + gamma_k (B_p^T v_k)(B_q^T v_k)^T for every slot pair (p, q) on map k
+        v, gamma = rank1
+        u = torch.einsum("snd,sn->sd", B, v[slot_k])
+        p, q = (slot_k[:, None] == slot_k[None, :]).nonzero(as_tuple=True)
+        S.index_add_(0, slot_var[p] * M + slot_var[q], gamma[slot_k[p], None, None] * u[p, :, None] * u[q, None, :])
+    rhs = g.reshape(M, 6).index_add(0, slot_var, -torch.einsum("snd,sn->sd", B, solve_depth(bz)[slot_k]))
     dxi = _solve(_dense(S, M), rhs.reshape(6 * M), lm, params.ep)
     if dxi is None:
         return None
     x = dxi.reshape(M, 6)
     ex = torch.zeros(N, n, dtype=dt).index_add_(0, slot_k, torch.einsum("snd,sd->sn", B, x[slot_var]))
-    return dxi, Cinv * (bz - ex)
+    return dxi, solve_depth(bz - ex)
 
 
 def _assemble_pose_system(Hii, Hjj, Hij, gi, gj, vi, vj, M):

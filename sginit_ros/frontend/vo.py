@@ -26,7 +26,7 @@ import torch
 from sginit_ros.allocator import reuse_freed_memory
 from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame, resize_frame
-from sginit_ros.frontend.dba import BAParams, dense_ba
+from sginit_ros.frontend.dba import BAParams, ScalePrior, dense_ba, log_depth_information
 from sginit_ros.frontend.dis_operator import (DisFlowOperator, DisParams, compose_flows, invert_flow, make_dis,
                                               photometric_check, pool_to_grid, upsample_flow)
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
@@ -102,6 +102,9 @@ class _MappingJob:
     disp: torch.Tensor
     images: dict
     prior: torch.Tensor | None
+    scale_prior: torch.Tensor | None  # DepthNet's inverse depth per keyframe (NaN: none), for the scale prior
+    warmup_depthnet: torch.Tensor | None = None  # a warm-up's DepthNet inverse depths (scale prior on)
+    prior_scale: float | None = None  # a warm-up's result: where its map settled against DepthNet
 
 
 def motion_filter_preset(cfg: FrontendConfig, initializer) -> str:
@@ -150,7 +153,7 @@ class VisualOdometry:
         self.grid_hw = (self.size[0] // self.s, self.size[1] // self.s)
         self._operator_arg = operator
         self.ba_params = BAParams(iterations=self.cfg.ba_iterations, prior_weight=self.cfg.depth_prior_weight,
-                                  huber_px=self.cfg.huber_px)
+                                  scale_weight=self.cfg.depth_scale_weight, huber_px=self.cfg.huber_px)
         self.motion_filter_preset = motion_filter_preset(self.cfg, self.initializer)
         self.motion_dis = make_dis(self.motion_filter_preset)
         self.reset()
@@ -178,6 +181,7 @@ class VisualOdometry:
         self.lost_count = 0
         self.removed_keyframes = 0
         self.warmup_scale_factor: float | None = None  # what _warmup_poses_to_depth_scale applied
+        self._warmup_prior_scale: float | None = None  # map per DepthNet inverse depth after the warm-up
         self._last_pose = np.eye(4)
         self._mf_flow, self._mf_count = None, 0
         self._just_lost = False
@@ -495,6 +499,7 @@ class VisualOdometry:
         self._pending = []
         self._generation += 1
         self.initialized = False
+        self._warmup_prior_scale = None
 
     def _retire(self, kid: int) -> None:
         """Bounded memory: a keyframe leaving the window keeps its pose and a float32 copy of
@@ -583,7 +588,9 @@ class VisualOdometry:
             rounds=self.cfg.init_iterations if warmup else self.cfg.update_iterations,
             fixed=torch.tensor([k in fixed_ids for k in ids]),
             G=torch.stack([self.keyframes[k].G for k in ids]), disp=torch.stack([self.keyframes[k].disp for k in ids]),
-            images={k: self.keyframes[k].image for k in ids}, prior=self._prior_stack(ids))
+            images={k: self.keyframes[k].image for k in ids}, prior=self._prior_stack(ids),
+            scale_prior=self._scale_prior_stack(ids),
+            warmup_depthnet=self._scale_prior_stack(ids, scale=1.0) if warmup else None)
 
     def _optimize(self, job: "_MappingJob"):
         """Rounds of (update operator -> dense BA) over the job's window, outside the state
@@ -605,12 +612,24 @@ class VisualOdometry:
         for _ in range(job.rounds):
             G, disp, tw, _ = self._round(G, disp, ii, jj, grid,
                                          lambda induced: self.operator.targets(job.images, edges, induced, hint),
-                                         job.fixed, self.ba_params, job.prior)
+                                         job.fixed, self.ba_params, job.prior, job.scale_prior)
             if new_edges:
                 valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
+        if job.warmup_depthnet is not None:
+            job.prior_scale = self._observed_prior_scale(job.warmup_depthnet, G, disp, tw, ii, jj)
         return G, disp, valid_share
 
-    def _round(self, G, disp, ii, jj, grid, measure, fixed, params: BAParams, prior=None):
+    def _observed_prior_scale(self, depthnet, G, disp, tw, ii, jj) -> float | None:
+        """Map inverse depth per unit of DepthNet's (depthnet: (N, h, w), NaN where none) where the
+        flows determine depth: the median over keyframes of each one's information-weighted mean
+        log-ratio, or None where no keyframe has information."""
+        term = ScalePrior.build(depthnet, log_depth_information(G, disp, self.K_ba, ii, jj, tw), 1.0)
+        if term is None:
+            return None
+        logs = term.mean_log_ratio(disp)[term.u.sum(1) > 0]
+        return float(torch.exp(logs.median())) if len(logs) else None
+
+    def _round(self, G, disp, ii, jj, grid, measure, fixed, params: BAParams, prior=None, scale_prior=None):
         """One round of the optimisation: the flow the estimate induces on every edge ->
         measure(induced) -> (targets, weights) -> dense BA. Returns poses, depths, the weights
         (torch) and the BA report."""
@@ -618,7 +637,7 @@ class VisualOdometry:
         targets, weights = measure(induced)
         tw = torch.from_numpy(weights).double()
         G, disp, report = dense_ba(G, disp, self.K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed, params,
-                                   prior)
+                                   prior, scale_prior)
         return G, disp, tw, report
 
     def _apply_mapping(self, job: "_MappingJob", G, disp, share: float) -> None:
@@ -636,6 +655,7 @@ class VisualOdometry:
                 self.keyframes[k].G = se3_orthonormalize(self.keyframes[k].G @ correction)
         if job.warmup:
             self.initialized = True
+            self._warmup_prior_scale = job.prior_scale
         elif share < self.cfg.min_valid_fraction:
             self.lost_count += 1
             self._just_lost = True
@@ -722,6 +742,17 @@ class VisualOdometry:
             return None
         none = torch.full(self.grid_hw, float("nan"), dtype=torch.float64)
         return torch.stack([none if p is None else p for p in priors])
+
+    def _scale_prior_stack(self, ids: list[int], scale: float | None = None) -> torch.Tensor | None:
+        """(N, h, w) DepthNet's own inverse depths of the window times `scale` (NaN where a keyframe
+        has none): the scale prior's targets. scale None: the one the warm-up settled at (no
+        prior before it, when the first flows set the map's scale)."""
+        scale = self._warmup_prior_scale if scale is None else scale
+        priors = [self.keyframes[k].prior_disp for k in ids]
+        if self.cfg.depth_scale_weight <= 0 or scale is None or all(p is None for p in priors):
+            return None
+        none = torch.full(self.grid_hw, float("nan"), dtype=torch.float64)
+        return torch.stack([none if p is None else scale * p.double() for p in priors])
 
     def _two_view_rotation(self, last, check, G_init: torch.Tensor) -> torch.Tensor:
         """The initializer's pose with its rotation relative to `last` replaced by the

@@ -2,20 +2,45 @@
 chained trajectory from the trained networks, on CPU or CUDA."""
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from sginit_ros.config import PRIORS_PRECISIONS
 from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsError, load_checkpoint
 from sginit_ros.priors.depth_net import sigmoid_to_inv_depth
+from sginit_ros.priors.pose_net import vector_to_transform
+
+PRECISIONS = PRIORS_PRECISIONS
 
 
 def resolve_device(name: str) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise PriorsError(f"device {name!r} requested but CUDA is not available in this torch build")
     return torch.device(name)
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bf16 in hardware (AVX512-BF16 or AMX), where oneDNN's bf16
+    convolutions beat fp32; elsewhere bf16 is emulated and slower."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported()) and ("avx512_bf16" in flags or "amx_bf16" in flags)
+
+
+def resolve_precision(name: str, device: torch.device) -> torch.dtype:
+    """The networks' dtype. auto: bf16 on a CPU with native bf16 (DepthNet 38 -> 24 ms, PoseNet
+    25 -> 17 ms at 96x320 on 2 cores; docs/RESULTS.md), else fp32 (CUDA included)."""
+    if name not in PRECISIONS:
+        raise PriorsError(f"priors precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
+    if name == "auto":
+        return torch.bfloat16 if device.type == "cpu" and cpu_has_native_bf16() else torch.float32
+    return torch.bfloat16 if name == "bf16" else torch.float32
 
 
 def images_to_tensor(images) -> torch.Tensor:
@@ -34,15 +59,21 @@ def images_to_tensor(images) -> torch.Tensor:
 
 
 class Priors:
-    def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu"):
+    """precision: the networks' arithmetic (PRECISIONS); inputs and outputs stay float32, and
+    the pose vector becomes a matrix in float32."""
+
+    def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32"):
         self.device = resolve_device(device)
+        self.dtype = resolve_precision(precision, self.device)
         self.meta = checkpoint.meta
-        self.depth_net = checkpoint.depth_net.to(self.device).eval()
-        self.pose_net = checkpoint.pose_net.to(self.device).eval()
+        nets = (checkpoint.depth_net, checkpoint.pose_net)
+        if self.dtype != torch.float32:  # (Module.to converts in place: the caller's checkpoint stays fp32)
+            nets = tuple(copy.deepcopy(net) for net in nets)
+        self.depth_net, self.pose_net = (net.to(self.device, self.dtype).eval() for net in nets)
 
     @classmethod
-    def from_file(cls, path: str | Path, device: str = "cpu") -> "Priors":
-        return cls(load_checkpoint(path), device)
+    def from_file(cls, path: str | Path, device: str = "cpu", precision: str = "fp32") -> "Priors":
+        return cls(load_checkpoint(path), device, precision)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -63,7 +94,7 @@ class Priors:
         """B×1×H×W inverse depth (at the input size unless `size` is given), prior's scale."""
         x_in = images_to_tensor(images)
         out_size = tuple(size) if size else tuple(x_in.shape[-2:])
-        sig = self.depth_net(self.prepare(x_in))[0]
+        sig = self.depth_net(self.prepare(x_in).to(self.dtype))[0].float()
         inv = sigmoid_to_inv_depth(sig, self.meta.min_depth, self.meta.max_depth)
         if tuple(inv.shape[-2:]) != out_size:
             # resampling depth (not inverse depth) keeps far structure from being smeared
@@ -73,8 +104,9 @@ class Priors:
     @torch.inference_mode()
     def relative_pose(self, img_a, img_b) -> torch.Tensor:
         """B×4×4 T_a_b: the pose of frame b in frame a's camera coordinates."""
-        T_b_a = self.pose_net(self.prepare(img_a), self.prepare(img_b))
-        return torch.linalg.inv(T_b_a.double())
+        vec = self.pose_net.vector(self.prepare(img_a).to(self.dtype), self.prepare(img_b).to(self.dtype))
+        T_b_a = vector_to_transform(vec.double(), self.pose_net.pose_format)
+        return torch.linalg.inv(T_b_a)
 
     def chain(self, images) -> np.ndarray:
         """N×4×4 T_world_cam with frame 0 as the world (paper Eq. 6, b = 0)."""

@@ -83,10 +83,14 @@ class PoseNet(nn.Module):
 
     def forward(self, img_a: torch.Tensor, img_b: torch.Tensor) -> torch.Tensor:
         """B×4×4 T_b_a from two B×3×H×W images in [0, 1]."""
+        return vector_to_transform(self.vector(img_a, img_b), self.pose_format)
+
+    def vector(self, img_a: torch.Tensor, img_b: torch.Tensor) -> torch.Tensor:
+        """The B×6 pose vector of T_b_a (in pose_format), before it becomes a matrix."""
         vec = self.decoder(self.encoder(torch.cat([img_a, img_b], 1))[-1])
         if self.translation_gain != 1.0 or self.rotation_gain != 1.0:
             t, r = (slice(3, 6), slice(0, 3)) if self.pose_format == "axisangle_translation" else (slice(0, 3), slice(3, 6))
             gain = torch.ones(6, dtype=vec.dtype, device=vec.device)
             gain[t], gain[r] = self.translation_gain, self.rotation_gain
             vec = vec * gain
-        return vector_to_transform(vec, self.pose_format)
+        return vec

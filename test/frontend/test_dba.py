@@ -1,4 +1,5 @@
 """Dense BA recovers ground truth from exact correspondences after a perturbed start."""
+import pytest
 import torch
 
 from sginit_ros.frontend.dba import BAParams, dense_ba
@@ -53,6 +54,33 @@ def test_prior_pulls_unobserved_depth():
     assert (dr - 0.25).abs().max() < 0.02
 
 
+@pytest.mark.parametrize("scale_weight", [0.0, 1.0])
+def test_the_scale_prior_holds_the_map_at_the_priors_scale(scale_weight):
+    """Flows cannot tell a map from the same map 1.3x larger. With only the first pose fixed,
+    the BA from the larger map keeps it; the scale prior brings every depth map back to the
+    prior's scale, and the translations with it, without taking the prior's shape."""
+    K, G, disp, ii, jj, targets, weights = _scene()
+    fixed = torch.tensor([True, False, False, False, False])
+    c0 = -(G[0, :3, :3].T @ G[0, :3, 3])  # (the first camera sits at the origin)
+    assert c0.abs().max() < 1e-12
+    G_big = G.clone()
+    G_big[:, :3, 3] *= 1.3
+    prior = disp * (1 + 0.05 * torch.sin(torch.arange(disp.shape[-1], dtype=D)))  # right scale, wrong shape
+    Gr, dr = G_big, disp / 1.3
+    for _ in range(5):
+        params = BAParams(iterations=2, scale_weight=scale_weight)
+        Gr, dr, _ = dense_ba(Gr, dr, K, ii, jj, targets, weights, fixed, params, scale_prior=prior)
+    observed = torch.zeros_like(disp, dtype=torch.bool).index_put_((ii,), weights[..., 0] > 0, accumulate=True)
+    ratio = float(torch.exp(torch.log(dr / disp)[observed].mean()))
+    step = float(torch.linalg.norm((Gr[1] @ se3_inv(Gr[0]))[:3, 3]) / torch.linalg.norm((G[1] @ se3_inv(G[0]))[:3, 3]))
+    if scale_weight == 0:
+        assert abs(ratio * 1.3 - 1) < 0.02 and abs(step / 1.3 - 1) < 0.02
+    else:
+        assert abs(ratio - 1) < 0.01 and abs(step - 1) < 0.01
+        err = ((dr - disp) / disp)[observed].abs()
+        assert err.quantile(0.95) < 2e-3  # the flows keep the shape (the prior's is up to 5% off)
+
+
 def test_never_returns_nan_on_degenerate_input():
     K, G, disp, ii, jj, targets, weights = _scene()
     targets = targets.clone()
@@ -105,9 +133,11 @@ def test_the_schur_complement_in_chunks_sums_the_same(monkeypatch):
     assert not torch.equal(results[2][0], G0)  # (it moved)
 
 
-def test_a_gauss_newton_step_solves_the_full_normal_equations():
+@pytest.mark.parametrize("scale_weight", [0.0, 2.0])
+def test_a_gauss_newton_step_solves_the_full_normal_equations(scale_weight):
     """The Schur-complement step (slots per depth map, fixed poses left out) equals the solve of
-    the whole (6M + N h w) system, built here from project_edges' per-pixel Jacobians."""
+    the whole (6M + N h w) system, built here from project_edges' per-pixel Jacobians; with the
+    depth-scale prior, each map's residual row is one more row of that system."""
     from sginit_ros.frontend import dba
     from sginit_ros.geometry.projective import pixel_grid
 
@@ -123,9 +153,13 @@ def test_a_gauss_newton_step_solves_the_full_normal_equations():
     var = torch.full((N,), -1, dtype=torch.long)
     var[free] = torch.arange(len(free))
     M, n = len(free), h * w
-    params = BAParams(lm=0.0, ep=1e-10, depth_damping=1e-10)
+    params = BAParams(lm=0.0, ep=1e-10, depth_damping=1e-10, scale_weight=scale_weight)
+    q = disp * torch.exp(0.2 * torch.randn(N, 1, 1, dtype=D, generator=g))  # each map's prior off in scale
+    q[2] = float("nan")  # (a map without one)
+    info = dba.log_depth_information(G0, d0, K, ii, jj, weights)
+    scale = dba.ScalePrior.build(q, info, scale_weight)
     dxi, dd = dba._gauss_newton_step(G0, d0, K, ii, jj, targets, weights, pixel_grid(h, w), var, M, params, 0.0,
-                                     None, None, 0.0)
+                                     None, None, 0.0, scale)
 
     proj = project_edges(G0[ii], G0[jj], d0[ii], K, jacobians=True)
     J = torch.zeros(len(ii), n, 2, 6 * M + N * n, dtype=D)
@@ -138,6 +172,13 @@ def test_a_gauss_newton_step_solves_the_full_normal_equations():
     J = J.reshape(-1, 6 * M + N * n)
     r = (targets - proj.coords).reshape(-1)
     H = J.T @ (W[:, None] * J) + 1e-10 * torch.eye(J.shape[1], dtype=D)
-    full = torch.linalg.solve(H, J.T @ (W * r))
+    b = J.T @ (W * r)
+    if scale is not None:  # rows of sqrt(beta n) sum_p u_p log(d_p / q_p), towards 0
+        rows = torch.zeros(N, 6 * M + N * n, dtype=D)
+        for k in range(N):
+            rows[k, 6 * M + k * n:6 * M + (k + 1) * n] = scale.jacobian(d0)[k]
+        H = H + rows.T @ rows
+        b = b - rows.T @ scale.residual(d0)
+    full = torch.linalg.solve(H, b)
     assert torch.allclose(dxi, full[:6 * M], rtol=1e-6, atol=1e-9)
     assert torch.allclose(dd.reshape(-1), full[6 * M:], rtol=1e-6, atol=1e-9)

@@ -124,6 +124,46 @@ def test_depth_prior_residual_pulls_keyframe_depth_towards_depthnet(priors):
     assert pulled < 0.2 * free, (free, pulled)
 
 
+def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monkeypatch):
+    """Off before the warm-up has set the map's scale against DepthNet's; after it, every window
+    BA pulls each keyframe's information-weighted log(map / DepthNet) to that ratio."""
+    import sginit_ros.frontend.vo as vo_module
+    from sginit_ros.frontend.dba import ScalePrior, log_depth_information
+
+    src = list(SyntheticSource("urban", frames=24, seed=7, size=(96, 320)))
+
+    def window_ratios(weight):
+        calls = []
+        real = vo_module.dense_ba
+
+        def spy(G, disp, K, ii, jj, targets, weights, fixed, params, prior=None, scale_prior=None):
+            out = real(G, disp, K, ii, jj, targets, weights, fixed, params, prior, scale_prior)
+            calls.append((scale_prior, G, disp, out, K, ii, jj, weights))
+            return out
+
+        monkeypatch.setattr(vo_module, "dense_ba", spy)
+        vo = build_vo(from_flat({"frontend.depth_scale_weight": weight}, base=_cfg("sginit")), priors)
+        for f in src:
+            vo.track(f)
+        monkeypatch.undo()
+        return vo, calls
+
+    vo, calls = window_ratios(0.0)
+    assert vo._warmup_prior_scale is None and all(c[0] is None for c in calls)
+    vo, calls = window_ratios(1e3)
+    ref = vo._warmup_prior_scale
+    assert ref is not None and 0 < ref < float("inf")
+    assert calls[0][0] is None  # the warm-up
+    held = [c for c in calls if c[0] is not None]
+    assert len(held) >= 3
+    for scale_prior, G, disp, (_, disp_out, report), K, ii, jj, weights in held:
+        # (the BA weighs pixels by the information at its start)
+        term = ScalePrior.build(scale_prior, log_depth_information(G, disp, K, ii, jj, weights), 1.0)
+        has = term.u.sum(1) > 0
+        before, after = (float(term.mean_log_ratio(d)[has].abs().max()) for d in (disp, disp_out))
+        assert after < max(0.2 * before, 0.01), (before, after)
+
+
 def test_priors_are_rescaled_to_the_map_over_recent_keyframes():
     from types import SimpleNamespace
 

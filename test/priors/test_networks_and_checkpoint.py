@@ -97,6 +97,26 @@ def test_priors_api_shapes_and_chain(checkpoint, tmp_path):
     assert np.allclose(chain[3], chain[0] @ step[0] @ step[1] @ step[2], atol=1e-5)
 
 
+def test_bf16_priors_match_fp32_and_leave_the_checkpoint_fp32(checkpoint):
+    from sginit_ros.priors.api import cpu_has_native_bf16, resolve_precision
+
+    frames = [np.random.default_rng(i).integers(0, 255, (48, 80, 3), dtype=np.uint8) for i in range(2)]
+    fp32, bf16 = Priors(checkpoint, precision="fp32"), Priors(checkpoint, precision="bf16")
+    assert bf16.dtype == torch.bfloat16 and next(bf16.depth_net.parameters()).dtype == torch.bfloat16
+    assert all(p.dtype == torch.float32 for p in checkpoint.depth_net.parameters())
+    assert all(p.dtype == torch.float32 for p in checkpoint.pose_net.parameters())
+    a, b = fp32.inv_depth(frames), bf16.inv_depth(frames)
+    assert b.dtype == torch.float32 and float(((a - b).abs() / a).median()) < 0.02
+    Ta, Tb = fp32.relative_pose(frames[0], frames[1])[0], bf16.relative_pose(frames[0], frames[1])[0]
+    assert Tb.dtype == torch.float64 and torch.allclose(Tb[:3, :3] @ Tb[:3, :3].T, torch.eye(3, dtype=torch.float64))
+    assert float(torch.linalg.norm(Ta[:3, 3] - Tb[:3, 3])) < 0.05 * float(torch.linalg.norm(Ta[:3, 3]))
+    assert resolve_precision("auto", torch.device("cuda")) == torch.float32
+    native = cpu_has_native_bf16()
+    assert resolve_precision("auto", torch.device("cpu")) == (torch.bfloat16 if native else torch.float32)
+    with pytest.raises(PriorsError, match="precision"):
+        Priors(checkpoint, precision="fp16")
+
+
 def _monodepth2_layout(ckpt, folder):
     """Write a Monodepth2 model folder by its documented key layout."""
     folder.mkdir()
