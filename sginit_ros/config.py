@@ -123,8 +123,8 @@ class InitConfig:
     mode: str = "default"  # one of INIT_MODES
     priors_path: str = ""  # checkpoint file for the priors (sginit modes)
     priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
-    # (AVX512-BF16 or AMX), else fp32 (2 cores: DepthNet 38 -> 24 ms, PoseNet 25 -> 17 ms; sginit +6-13% frames/s,
-    # ATE-dagger level; docs/RESULTS.md, fourteenth stop)
+    # (AVX512-BF16 or AMX), else fp32 (2 cores: DepthNet 1.56x, PoseNet 1.65x as fast, bench/priors_speed.py;
+    # sginit +6-13% frames/s, ATE-dagger level; docs/RESULTS.md, fourteenth stop)
 
 
 @dataclass

@@ -34,8 +34,8 @@ def cpu_has_native_bf16() -> bool:
 
 
 def resolve_precision(name: str, device: torch.device) -> torch.dtype:
-    """The networks' dtype. auto: bf16 on a CPU with native bf16 (DepthNet 38 -> 24 ms, PoseNet
-    25 -> 17 ms at 96x320 on 2 cores; docs/RESULTS.md), else fp32 (CUDA included)."""
+    """The networks' dtype. auto: bf16 on a CPU with native bf16 (at 96x320 on 2 cores DepthNet
+    1.56x, PoseNet 1.65x as fast; bench/priors_speed.py), else fp32 (CUDA included)."""
     if name not in PRECISIONS:
         raise PriorsError(f"priors precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
     if name == "auto":

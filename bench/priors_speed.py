@@ -1,0 +1,65 @@
+#!/usr/bin/env python3
+"""Per-call time of the priors networks (DepthNet inverse depth, PoseNet relative pose) in fp32
+and bf16, as JSON: medians over --calls calls after warm-up, the two precisions alternated
+--rounds times in one process, so the ratio compares like with like. Also how far bf16's
+outputs are from fp32's. Goal (issue 7): >= 10 frames/s for the whole SG-Init pipeline, of
+which the networks take about a third on 2 cores."""
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.demo import DEMO_PRIORS
+from sginit_ros.priors.api import Priors, cpu_has_native_bf16
+from sginit_ros.priors.checkpoint import load_checkpoint
+
+
+def _median_ms(fn, calls: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(calls):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1000 * statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--priors", default=str(DEMO_PRIORS), help="checkpoint (default: the shipped demo priors)")
+    ap.add_argument("--calls", type=int, default=12)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    ckpt = load_checkpoint(args.priors)
+    src = SyntheticSource("fast", frames=2, seed=1, size=(192, 640))
+    images = [src[0].image, src[1].image]
+    nets = {p: Priors(ckpt, precision=p) for p in ("fp32", "bf16")}
+    x = {p: [pri.prepare(im) for im in images] for p, pri in nets.items()}
+    runs = {f"{p}_{n}": [] for p in nets for n in ("depth_ms", "pose_ms")}
+    for _ in range(args.rounds):
+        for p, pri in nets.items():
+            runs[f"{p}_depth_ms"].append(_median_ms(lambda: pri.inv_depth(x[p][0]), args.calls))
+            runs[f"{p}_pose_ms"].append(_median_ms(lambda: pri.relative_pose(x[p][0], x[p][1]), args.calls))
+    result = {"priors": args.priors, "network_size": [ckpt.meta.height, ckpt.meta.width], "threads": args.threads,
+              "cpu_has_native_bf16": cpu_has_native_bf16()}
+    for key, values in runs.items():
+        result[key] = round(statistics.median(values), 1)
+        result[key + "_runs"] = [round(v, 1) for v in values]
+    for n in ("depth", "pose"):
+        result[f"{n}_speedup_bf16"] = round(result[f"fp32_{n}_ms"] / result[f"bf16_{n}_ms"], 2)
+    a, b = (nets[p].inv_depth(x[p][0]) for p in ("fp32", "bf16"))
+    result["bf16_inv_depth_median_rel_diff"] = round(float(((a - b).abs() / a).median()), 4)
+    ta, tb = (nets[p].relative_pose(x[p][0], x[p][1])[0, :3, 3] for p in ("fp32", "bf16"))
+    result["bf16_translation_rel_diff"] = round(float(np.linalg.norm(ta - tb) / max(np.linalg.norm(ta), 1e-12)), 4)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
