@@ -28,9 +28,10 @@ def cpu_has_native_bf16() -> bool:
     convolutions beat fp32; elsewhere bf16 is emulated and slower."""
     try:
         flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
+        onednn_bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())  # (a private torch call: guarded)
+    except (OSError, AttributeError, RuntimeError):
         return False
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported()) and ("avx512_bf16" in flags or "amx_bf16" in flags)
+    return onednn_bf16 and ("avx512_bf16" in flags or "amx_bf16" in flags)
 
 
 def resolve_precision(name: str, device: torch.device) -> torch.dtype:
@@ -59,8 +60,8 @@ def images_to_tensor(images) -> torch.Tensor:
 
 
 class Priors:
-    """precision: the networks' arithmetic (PRECISIONS); inputs and outputs stay float32, and
-    the pose vector becomes a matrix in float32."""
+    """precision: the networks' arithmetic (PRECISIONS); inputs and inverse depths stay float32,
+    and the pose vector becomes its matrix in float64."""
 
     def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32"):
         self.device = resolve_device(device)
