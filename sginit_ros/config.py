@@ -124,7 +124,8 @@ class InitConfig:
     priors_path: str = ""  # checkpoint file for the priors (sginit modes)
     priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
     # (AVX512-BF16 or AMX), else fp32 (2 cores: DepthNet 1.56x, PoseNet 1.65x as fast, bench/priors_speed.py;
-    # sginit +6-13% frames/s, ATE-dagger level; docs/RESULTS.md, fourteenth stop)
+    # sginit +6-13% frames/s, ATE-dagger level; vo_node live on fast at 10 Hz: 33 / 7 drops of 300 -> 0 / 0,
+    # latency median 287 / 156 -> 59 / 64 ms; docs/RESULTS.md, fourteenth stop)
 
 
 @dataclass
