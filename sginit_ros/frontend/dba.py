@@ -5,7 +5,7 @@ on the BA grid. Residuals: for every edge (i, j), the 2-channel difference
 between the target coordinates p*_ij (from the update operator) and the
 projection of frame i's pixels into frame j, weighted per pixel and channel.
 Optionally a prior residual alpha * (d - d_prior) on inverse depth, and a depth-scale
-prior: one residual per keyframe on the confidence-weighted mean of log(d / d_prior), which
+prior: one residual per keyframe on the information-weighted mean of log(d / d_prior), which
 ties each depth map's scale (not its shape) to the priors'.
 
 Gauss-Newton / Levenberg-Marquardt; the depths form a block-diagonal system,
@@ -81,9 +81,8 @@ class ScalePrior:
     sqrt_beta: float
 
     @classmethod
-    def build(cls, target: torch.Tensor | None, information: torch.Tensor, beta: float) -> "ScalePrior | None":
-        if target is None or beta <= 0:
-            return None
+    def build(cls, target: torch.Tensor, information: torch.Tensor, beta: float) -> "ScalePrior | None":
+        """None when no map with a prior has information."""
         N, n = target.shape[0], target[0].numel()
         q = target.reshape(N, n)
         ok = torch.isfinite(q) & (q > 0)

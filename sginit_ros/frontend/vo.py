@@ -737,22 +737,26 @@ class VisualOdometry:
 
     def _prior_stack(self, ids: list[int]) -> torch.Tensor | None:
         """(N, h, w) prior inverse depths of the window, NaN (no pull) where a keyframe has none."""
-        priors = [self.keyframes[k].disp_prior for k in ids]
-        if self.cfg.depth_prior_weight <= 0 or all(p is None for p in priors):
+        if self.cfg.depth_prior_weight <= 0:
             return None
-        none = torch.full(self.grid_hw, float("nan"), dtype=torch.float64)
-        return torch.stack([none if p is None else p for p in priors])
+        return self._nan_filled_stack([self.keyframes[k].disp_prior for k in ids])
 
     def _scale_prior_stack(self, ids: list[int], scale: float | None = None) -> torch.Tensor | None:
         """(N, h, w) DepthNet's own inverse depths of the window times `scale` (NaN where a keyframe
         has none): the scale prior's targets. scale None: the one the warm-up settled at (no
         prior before it, when the first flows set the map's scale)."""
         scale = self._warmup_prior_scale if scale is None else scale
-        priors = [self.keyframes[k].prior_disp for k in ids]
-        if self.cfg.depth_scale_weight <= 0 or scale is None or all(p is None for p in priors):
+        if self.cfg.depth_scale_weight <= 0 or scale is None:
+            return None
+        return self._nan_filled_stack([self.keyframes[k].prior_disp for k in ids], scale)
+
+    def _nan_filled_stack(self, maps: list, scale: float = 1.0) -> torch.Tensor | None:
+        """(N, h, w) float64 stack of per-keyframe maps times `scale`, NaN (no pull) where a keyframe
+        has none; None when none has one."""
+        if all(m is None for m in maps):
             return None
         none = torch.full(self.grid_hw, float("nan"), dtype=torch.float64)
-        return torch.stack([none if p is None else scale * p.double() for p in priors])
+        return torch.stack([none if m is None else scale * m.double() for m in maps])
 
     def _two_view_rotation(self, last, check, G_init: torch.Tensor) -> torch.Tensor:
         """The initializer's pose with its rotation relative to `last` replaced by the

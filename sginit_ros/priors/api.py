@@ -14,8 +14,6 @@ from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsError, load_che
 from sginit_ros.priors.depth_net import sigmoid_to_inv_depth
 from sginit_ros.priors.pose_net import vector_to_transform
 
-PRECISIONS = PRIORS_PRECISIONS
-
 
 def resolve_device(name: str) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
@@ -37,8 +35,8 @@ def cpu_has_native_bf16() -> bool:
 def resolve_precision(name: str, device: torch.device) -> torch.dtype:
     """The networks' dtype. auto: bf16 on a CPU with native bf16 (at 96x320 on 2 cores DepthNet
     1.56x, PoseNet 1.65x as fast; bench/priors_speed.py), else fp32 (CUDA included)."""
-    if name not in PRECISIONS:
-        raise PriorsError(f"priors precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
+    if name not in PRIORS_PRECISIONS:
+        raise PriorsError(f"priors precision must be one of {', '.join(PRIORS_PRECISIONS)}, got {name!r}")
     if name == "auto":
         return torch.bfloat16 if device.type == "cpu" and cpu_has_native_bf16() else torch.float32
     return torch.bfloat16 if name == "bf16" else torch.float32
@@ -60,8 +58,8 @@ def images_to_tensor(images) -> torch.Tensor:
 
 
 class Priors:
-    """precision: the networks' arithmetic (PRECISIONS); inputs and inverse depths stay float32,
-    and the pose vector becomes its matrix in float64."""
+    """precision: the networks' arithmetic (config.PRIORS_PRECISIONS); inputs and inverse depths
+    stay float32, and the pose vector becomes its matrix in float64."""
 
     def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32"):
         self.device = resolve_device(device)

@@ -157,7 +157,7 @@ def test_a_gauss_newton_step_solves_the_full_normal_equations(scale_weight):
     q = disp * torch.exp(0.2 * torch.randn(N, 1, 1, dtype=D, generator=g))  # each map's prior off in scale
     q[2] = float("nan")  # (a map without one)
     info = dba.log_depth_information(G0, d0, K, ii, jj, weights)
-    scale = dba.ScalePrior.build(q, info, scale_weight)
+    scale = dba.ScalePrior.build(q, info, scale_weight) if scale_weight > 0 else None
     dxi, dd = dba._gauss_newton_step(G0, d0, K, ii, jj, targets, weights, pixel_grid(h, w), var, M, params, 0.0,
                                      None, None, 0.0, scale)
 
