@@ -107,6 +107,13 @@ class FrontendConfig:
     # ties the map's scale to the priors' without taking DepthNet's shape. Off: only as good as DepthNet's scale
     # (16 drives, beta 1, ATE-dagger medians: turns 0.808 -> 0.393%, but kitti_seq_a 0.157 -> 1.062%, lowtexture
     # 0.432 -> 1.508%; docs/RESULTS.md, fourteenth stop)
+    scale_anchor_gain: float = -1.0  # -1 = auto (the initializer's: 0.1 for sginit, else 0); 0-1: after each
+    # keyframe's BA, rescale the window (a similarity about its
+    # oldest camera, which leaves every flow as it is) by this power of its drift in map/DepthNet inverse depth
+    # (median over the window's keyframes of the information-weighted mean log-ratio) from the ratio of the
+    # first window without warm-up keyframes. DepthNet's scale against truth varies by 3-5% a frame without
+    # drifting, the map's drifts smoothly (urban 1: 15% in 100 frames), so a small gain cancels the drift and
+    # averages DepthNet's noise over many keyframes
 
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
@@ -173,6 +180,8 @@ class SginitConfig:
         for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
+        if not (0 <= fe.scale_anchor_gain <= 1 or fe.scale_anchor_gain == -1):  # also rejects NaN
+            raise ConfigError(f"frontend.scale_anchor_gain must be in [0, 1] or -1 (auto), got {fe.scale_anchor_gain}")
         for name in ("global_ba_keyframes", "global_ba_iterations"):
             if getattr(fe, name) < 2:
                 raise ConfigError(f"frontend.{name} must be >= 2, got {getattr(fe, name)}")

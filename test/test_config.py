@@ -72,6 +72,9 @@ def test_range_checks():
         cfg.from_flat({"init.priors_precision": "fp16"})
     with pytest.raises(cfg.ConfigError, match="depth_scale_weight must be >= 0"):
         cfg.from_flat({"frontend.depth_scale_weight": float("nan")})
+    for gain in (float("nan"), -0.1, 1.5):
+        with pytest.raises(cfg.ConfigError, match=r"scale_anchor_gain must be in \[0, 1\]"):
+            cfg.from_flat({"frontend.scale_anchor_gain": gain})
 
 
 def test_params_file_for_other_node_rejected(tmp_path):

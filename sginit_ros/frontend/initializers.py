@@ -48,6 +48,7 @@ class DefaultInit:
     induces_edge_flow = False
     # frontend.motion_filter_preset "auto" (medium gave this mode 2 failures on 16 drives)
     motion_filter_preset = "ultrafast"
+    scale_anchor_gain = 0.0  # frontend.scale_anchor_gain auto: no DepthNet to anchor to
 
     def keyframe(self, image, history, shape, initialized) -> KeyframeInit:
         if not history:
@@ -117,6 +118,14 @@ class SGInit:
         starts from the priors' flow (16 drives: fast 0.675 -> 0.304%, urban 0.353 -> 0.202% ATE-dagger
         medians, docs/RESULTS.md); the ablations keep ultrafast, as measured in their table."""
         return "medium" if self.use_depth and self.use_pose and not self.warmup_only else "ultrafast"
+
+    @property
+    def scale_anchor_gain(self) -> float:
+        """frontend.scale_anchor_gain auto: 0.1 for the full SG-Init (seeds 1-5, ATE-dagger medians: urban
+        0.256 -> 0.136%, fast 0.276 -> 0.186%, turns 0.668 -> 0.265%, lowtexture 0.790 -> 0.563%; kitti_seq_a,
+        where the synthetic-trained DepthNet meets real images, 0.150 -> 0.236%; docs/RESULTS.md); the
+        ablations stay as measured in their table."""
+        return 0.1 if self.use_depth and self.use_pose and not self.warmup_only else 0.0
 
     @property
     def induces_edge_flow(self) -> bool:

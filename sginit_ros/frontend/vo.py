@@ -103,8 +103,12 @@ class _MappingJob:
     images: dict
     prior: torch.Tensor | None
     scale_prior: torch.Tensor | None  # DepthNet's inverse depth per keyframe (NaN: none), for the scale prior
-    warmup_depthnet: torch.Tensor | None = None  # a warm-up's DepthNet inverse depths (scale prior on)
-    prior_scale: float | None = None  # a warm-up's result: where its map settled against DepthNet
+    # DepthNet's own inverse depths (NaN: none) where the map's ratio to them is measured: in a warm-up
+    # for the scale prior, in every later run for the scale anchor
+    depthnet: torch.Tensor | None = None
+    scale_target: float | None = None  # the ratio the scale anchor holds, once it has one
+    sets_anchor: bool = False  # the first run on a window free of warm-up keyframes: its ratio becomes the target
+    prior_scale: float | None = None  # the result: where the map settled against DepthNet
 
 
 def motion_filter_preset(cfg: FrontendConfig, initializer) -> str:
@@ -113,6 +117,13 @@ def motion_filter_preset(cfg: FrontendConfig, initializer) -> str:
     if cfg.motion_filter_preset != "auto":
         return cfg.motion_filter_preset
     return getattr(initializer, "motion_filter_preset", "ultrafast")
+
+
+def scale_anchor_gain(cfg: FrontendConfig, initializer) -> float:
+    """The scale anchor's gain: the configured one, or for -1 (auto) the initializer's."""
+    if cfg.scale_anchor_gain >= 0:
+        return cfg.scale_anchor_gain
+    return getattr(initializer, "scale_anchor_gain", 0.0)
 
 
 def _band_pairs(count: int, radius: int) -> list[tuple[int, int]]:
@@ -156,6 +167,7 @@ class VisualOdometry:
                                   scale_weight=self.cfg.depth_scale_weight, huber_px=self.cfg.huber_px)
         self.motion_filter_preset = motion_filter_preset(self.cfg, self.initializer)
         self.motion_dis = make_dis(self.motion_filter_preset)
+        self.scale_anchor_gain = scale_anchor_gain(self.cfg, self.initializer)
         self.reset()
 
     # ------------------------------------------------------------------ public
@@ -182,6 +194,8 @@ class VisualOdometry:
         self.removed_keyframes = 0
         self.warmup_scale_factor: float | None = None  # what _warmup_poses_to_depth_scale applied
         self._warmup_prior_scale: float | None = None  # map per DepthNet inverse depth after the warm-up
+        self._anchor_scale: float | None = None  # the ratio the scale anchor holds
+        self._warmup_last_id = -1  # the newest keyframe of the warm-up
         self._last_pose = np.eye(4)
         self._mf_flow, self._mf_count = None, 0
         self._just_lost = False
@@ -499,7 +513,7 @@ class VisualOdometry:
         self._pending = []
         self._generation += 1
         self.initialized = False
-        self._warmup_prior_scale = None
+        self._warmup_prior_scale, self._anchor_scale = None, None
 
     def _retire(self, kid: int) -> None:
         """Bounded memory: a keyframe leaving the window keeps its pose and a float32 copy of
@@ -589,8 +603,12 @@ class VisualOdometry:
             fixed=torch.tensor([k in fixed_ids for k in ids]),
             G=torch.stack([self.keyframes[k].G for k in ids]), disp=torch.stack([self.keyframes[k].disp for k in ids]),
             images={k: self.keyframes[k].image for k in ids}, prior=self._prior_stack(ids),
-            scale_prior=self._scale_prior_stack(ids),
-            warmup_depthnet=self._scale_prior_stack(ids, scale=1.0) if warmup else None)
+            scale_prior=self._scale_prior_stack(ids), depthnet=self._depthnet_stack(ids, warmup),
+            scale_target=None if warmup else self._anchor_scale,
+            # (not the warm-up's ratio: its map is not yet of one scale; on fast 5 its keyframes'
+            # ratios spread by 0.35 in log, the next twenty's by 0.05)
+            sets_anchor=(not warmup and self.scale_anchor_gain > 0 and self._anchor_scale is None
+                         and ids[0] > self._warmup_last_id))
 
     def _optimize(self, job: "_MappingJob"):
         """Rounds of (update operator -> dense BA) over the job's window, outside the state
@@ -615,8 +633,12 @@ class VisualOdometry:
                                          job.fixed, self.ba_params, job.prior, job.scale_prior)
             if new_edges:
                 valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
-        if job.warmup_depthnet is not None:
-            job.prior_scale = self._observed_prior_scale(job.warmup_depthnet, G, disp, tw, ii, jj)
+        if job.depthnet is not None:
+            observed = job.prior_scale = self._observed_prior_scale(job.depthnet, G, disp, tw, ii, jj)
+            if job.scale_target is not None and observed is not None:
+                # Undo a share of the drift (the flows barely see the window's scale; DepthNet's
+                # per-frame scale noise averages out over the keyframes that the gain spans).
+                G, disp = _scaled_about_first(G, disp, (observed / job.scale_target) ** self.scale_anchor_gain)
         return G, disp, valid_share
 
     def _observed_prior_scale(self, depthnet, G, disp, tw, ii, jj) -> float | None:
@@ -653,9 +675,11 @@ class VisualOdometry:
         for k in self.active:
             if k > newest.id:
                 self.keyframes[k].G = se3_orthonormalize(self.keyframes[k].G @ correction)
+        if job.sets_anchor:
+            self._anchor_scale = job.prior_scale
         if job.warmup:
             self.initialized = True
-            self._warmup_prior_scale = job.prior_scale
+            self._warmup_prior_scale, self._warmup_last_id = job.prior_scale, job.ids[-1]
         elif share < self.cfg.min_valid_fraction:
             self.lost_count += 1
             self._just_lost = True
@@ -741,14 +765,19 @@ class VisualOdometry:
             return None
         return self._nan_filled_stack([self.keyframes[k].disp_prior for k in ids])
 
-    def _scale_prior_stack(self, ids: list[int], scale: float | None = None) -> torch.Tensor | None:
-        """(N, h, w) DepthNet's own inverse depths of the window times `scale` (NaN where a keyframe
-        has none): the scale prior's targets. scale None: the one the warm-up settled at (no
-        prior before it, when the first flows set the map's scale)."""
-        scale = self._warmup_prior_scale if scale is None else scale
-        if self.cfg.depth_scale_weight <= 0 or scale is None:
+    def _scale_prior_stack(self, ids: list[int]) -> torch.Tensor | None:
+        """(N, h, w) DepthNet's own inverse depths of the window times the ratio the warm-up settled
+        at (NaN where a keyframe has none): the scale prior's targets. None before the warm-up has
+        set that ratio (the first flows set the map's scale)."""
+        if self.cfg.depth_scale_weight <= 0 or self._warmup_prior_scale is None:
             return None
-        return self._nan_filled_stack([self.keyframes[k].prior_disp for k in ids], scale)
+        return self._nan_filled_stack([self.keyframes[k].prior_disp for k in ids], self._warmup_prior_scale)
+
+    def _depthnet_stack(self, ids: list[int], warmup: bool) -> torch.Tensor | None:
+        """DepthNet's own inverse depths of the window where a run measures the map against them:
+        a warm-up's for the scale prior, a later run's for the scale anchor."""
+        wanted = self.cfg.depth_scale_weight > 0 if warmup else self.scale_anchor_gain > 0
+        return self._nan_filled_stack([self.keyframes[k].prior_disp for k in ids]) if wanted else None
 
     def _nan_filled_stack(self, maps: list, scale: float = 1.0) -> torch.Tensor | None:
         """(N, h, w) float64 stack of per-keyframe maps times `scale`, NaN (no pull) where a keyframe

@@ -137,7 +137,8 @@ def _make_node_class():
             probe = build_vo(self.cfg, self.priors)  # fail now, with the config error, not in the worker
             if hasattr(probe, "motion_filter_preset"):  # (posenet_only has no motion filter)
                 self.get_logger().info(f"engine: motion filter DIS {probe.motion_filter_preset} "
-                                       f"(frontend.motion_filter_preset {configured_preset})")
+                                       f"(frontend.motion_filter_preset {configured_preset}), scale anchor gain "
+                                       f"{probe.scale_anchor_gain:g}")
             self.done = threading.Event()  # set when a replay has ended
             self.counts = {"images": 0, "waiting_for_camera_info": 0, "malformed": 0, "frames": 0}
             self.K = None

@@ -164,6 +164,54 @@ def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monk
         assert after < max(0.2 * before, 0.01), (before, after)
 
 
+@pytest.mark.parametrize("gain", [0.0, 0.5])
+def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, gain):
+    """The first window without warm-up keyframes sets the map/DepthNet ratio to hold; after each
+    later window BA the map is rescaled (a similarity: no flow changes) so that its ratio moves
+    `gain` of the way back to it. Off at gain 0."""
+    src = list(SyntheticSource("urban", frames=30, seed=7, size=(96, 320)))
+    vo = build_vo(from_flat({"frontend.scale_anchor_gain": gain}, base=_cfg("sginit")), priors)
+    rounds, logs, setters = [], [], []
+    real_round, real_optimize = vo._round, vo._optimize
+
+    def spy_round(G, disp, ii, jj, *args, **kwargs):
+        out = real_round(G, disp, ii, jj, *args, **kwargs)
+        rounds.append((out[0], out[1], out[2], ii, jj))
+        return out
+
+    def spy_optimize(job):
+        G, disp, share = real_optimize(job)
+        if job.warmup:
+            return G, disp, share
+        assert (job.depthnet is None) == (gain == 0)
+        G_ba, disp_ba, tw, ii, jj = rounds[-1]
+        if job.sets_anchor:
+            assert job.ids[0] > vo._warmup_last_id  # no warm-up keyframe left in the window
+            setters.append(job.prior_scale)
+        if job.scale_target is None:  # nothing to hold yet: the BA's result as it is
+            assert torch.equal(G, G_ba) and torch.equal(disp, disp_ba)
+        else:
+            before, after = (vo._observed_prior_scale(job.depthnet, g, d, tw, ii, jj)
+                             for g, d in ((G_ba, disp_ba), (G, disp)))
+            logs.append((np.log(before / job.scale_target), np.log(after / job.scale_target)))
+            # (the oldest camera, the centre of the similarity, stays where the BA put it)
+            assert torch.allclose(G[0], G_ba[0], atol=1e-12)
+        return G, disp, share
+
+    vo._round, vo._optimize = spy_round, spy_optimize
+    for f in src:
+        vo.track(f)
+    assert vo.initialized
+    if gain == 0:
+        assert vo._anchor_scale is None and not logs and not setters
+        return
+    assert len(setters) == 1 and vo._anchor_scale == setters[0]
+    assert len(logs) >= 2
+    before, after = np.array(logs).T
+    assert np.abs(before).max() > 1e-3  # the BA did move the window's scale
+    assert np.allclose(after, (1 - gain) * before, atol=1e-9)
+
+
 def test_priors_are_rescaled_to_the_map_over_recent_keyframes():
     from types import SimpleNamespace
 
@@ -221,6 +269,14 @@ def test_two_view_rotation_keeps_posenet_translation_and_replaces_its_rotation(p
     T_10 = k1.G @ torch.linalg.inv(k0.G)  # what the keyframe started from (before any BA)
     assert torch.allclose(T_10[:3, 3], torch.linalg.inv(T_01)[:3, 3], atol=1e-9)
     assert not torch.allclose(T_10[:3, :3], torch.linalg.inv(T_01)[:3, :3], atol=1e-4)
+
+
+@pytest.mark.parametrize("mode, configured, gain", [("sginit", -1.0, 0.1), ("depth_only", -1.0, 0.0),
+                                                    ("sginit_warmup_only", -1.0, 0.0), ("default", -1.0, 0.0),
+                                                    ("depth_only", 0.3, 0.3), ("sginit", 0.0, 0.0)])
+def test_auto_scale_anchor_is_on_for_sginit_only(priors, mode, configured, gain):
+    cfg = from_flat({"frontend.scale_anchor_gain": configured}, base=_cfg(mode))
+    assert build_vo(cfg, priors if mode != "default" else None).scale_anchor_gain == gain
 
 
 @pytest.mark.parametrize("mode, uses_chain", [("default_cv", True), ("sginit", False)])
