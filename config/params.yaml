@@ -60,7 +60,7 @@ vo_node:
       warmup_depth_scale: false  # rescale the warm-up's translations to DepthNet's depth (photometric step-length search)
       depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (0 = off)
       depth_scale_weight: 0.0  # beta of the DBA's depth-scale prior: holds each keyframe's depth at the priors' scale (0 = off)
-      scale_anchor_gain: -1.0  # 0-1: each window BA's map is rescaled by this power of its scale drift against DepthNet's (0 = off; -1 = auto: 0.1 for sginit, else 0)
+      scale_anchor_gain: -1.0  # 0-1: each window BA's map is rescaled by this power of its scale drift against DepthNet's (0 = off; -1 = auto: 0.05 for sginit, else 0)
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (sginit modes)

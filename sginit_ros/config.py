@@ -107,7 +107,7 @@ class FrontendConfig:
     # ties the map's scale to the priors' without taking DepthNet's shape. Off: only as good as DepthNet's scale
     # (16 drives, beta 1, ATE-dagger medians: turns 0.808 -> 0.393%, but kitti_seq_a 0.157 -> 1.062%, lowtexture
     # 0.432 -> 1.508%; docs/RESULTS.md, fourteenth stop)
-    scale_anchor_gain: float = -1.0  # -1 = auto (the initializer's: 0.1 for sginit, else 0); 0-1: after each
+    scale_anchor_gain: float = -1.0  # -1 = auto (the initializer's: 0.05 for sginit, else 0); 0-1: after each
     # keyframe's BA, rescale the window (a similarity about its
     # oldest camera, which leaves every flow as it is) by this power of its drift in map/DepthNet inverse depth
     # (median over the window's keyframes of the information-weighted mean log-ratio) from the ratio of the

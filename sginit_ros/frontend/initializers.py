@@ -121,11 +121,11 @@ class SGInit:
 
     @property
     def scale_anchor_gain(self) -> float:
-        """frontend.scale_anchor_gain auto: 0.1 for the full SG-Init (seeds 1-5, ATE-dagger medians: urban
-        0.256 -> 0.136%, fast 0.276 -> 0.186%, turns 0.668 -> 0.265%, lowtexture 0.790 -> 0.563%; kitti_seq_a,
-        where the synthetic-trained DepthNet meets real images, 0.150 -> 0.236%; docs/RESULTS.md); the
-        ablations stay as measured in their table."""
-        return 0.1 if self.use_depth and self.use_pose and not self.warmup_only else 0.0
+        """frontend.scale_anchor_gain auto: 0.05 for the full SG-Init (seeds 1-5, ATE-dagger medians: urban
+        0.256 -> 0.097%, fast 0.276 -> 0.123%, turns 0.668 -> 0.285%, lowtexture 0.790 -> 0.566%; kitti_seq_a,
+        where the synthetic-trained DepthNet meets real images, 0.150 -> 0.188%; gain 0.1 and 0.2 were worse
+        on urban and fast; docs/RESULTS.md); the ablations stay as measured in their table."""
+        return 0.05 if self.use_depth and self.use_pose and not self.warmup_only else 0.0
 
     @property
     def induces_edge_flow(self) -> bool:

@@ -271,7 +271,7 @@ def test_two_view_rotation_keeps_posenet_translation_and_replaces_its_rotation(p
     assert not torch.allclose(T_10[:3, :3], torch.linalg.inv(T_01)[:3, :3], atol=1e-4)
 
 
-@pytest.mark.parametrize("mode, configured, gain", [("sginit", -1.0, 0.1), ("depth_only", -1.0, 0.0),
+@pytest.mark.parametrize("mode, configured, gain", [("sginit", -1.0, 0.05), ("depth_only", -1.0, 0.0),
                                                     ("sginit_warmup_only", -1.0, 0.0), ("default", -1.0, 0.0),
                                                     ("depth_only", 0.3, 0.3), ("sginit", 0.0, 0.0)])
 def test_auto_scale_anchor_is_on_for_sginit_only(priors, mode, configured, gain):
