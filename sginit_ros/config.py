@@ -108,8 +108,8 @@ class FrontendConfig:
     # (16 drives, beta 1, ATE-dagger medians: turns 0.808 -> 0.393%, but kitti_seq_a 0.157 -> 1.062%, lowtexture
     # 0.432 -> 1.508%; docs/RESULTS.md, fourteenth stop)
     scale_anchor_gain: float = -1.0  # -1 = auto (the initializer's: 0.05 for sginit, else 0); 0-1: after each
-    # keyframe's BA, rescale the window (a similarity about its
-    # oldest camera, which leaves every flow as it is) by this power of its drift in map/DepthNet inverse depth
+    # keyframe's BA, rescale the window (a similarity about its oldest camera, which leaves every flow as it is)
+    # by this power of its drift in map/DepthNet inverse depth
     # (median over the window's keyframes of the information-weighted mean log-ratio) from the ratio of the
     # first window without warm-up keyframes. DepthNet's scale against truth varies by 3-5% a frame without
     # drifting, the map's drifts smoothly (urban 1: 15% in 100 frames), so a small gain cancels the drift and
