@@ -6,9 +6,11 @@ viewer; vo_node runs in its own process. Latency is the viewer's receive time
 minus the image stamp (both wall clock, one machine). Rates: the nominal one
 (10 Hz, KITTI) and an overload (2x). Memory: vo_node's RSS sampled through the
 run, reported at 500 frames and at the end (2000 by default), so "flat" can be
-judged. Without looping (--frames <= --drive-frames) it also scores the Odometry
-stream itself (the poses as published, before any later refinement) against
-ground truth: ATE-dagger in % of path. Targets (issue 6) at 192x640: median
+judged. Without looping (--frames <= --drive-frames) it also scores against
+ground truth (ATE-dagger in % of path) the Odometry stream itself (the poses as
+published, before any later refinement) and the trajectory vo_node writes when
+it stops (refined keyframes, the frames between interpolated): what a live run
+at that rate ends with. Targets (issue 6) at 192x640: median
 <= 150 ms at 10 Hz, no drops at 10 Hz, bounded memory.
 SGINIT_BENCH_NODE_LOG=PREFIX keeps vo_node's log per rate.
 
@@ -51,7 +53,7 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     vo = subprocess.Popen([str(Path(sys.executable).parent / "vo_node"), "--ros-args",
                            "-p", f"frontend.image_height:={h}", "-p", f"frontend.image_width:={w}",
-                           "-p", "output.trajectory_dir:=" + tempfile.mkdtemp(prefix="sginit_bench_")]
+                           "-p", "output.trajectory_dir:=" + (out_dir := tempfile.mkdtemp(prefix="sginit_bench_"))]
                           + [a for p in params for a in ("-p", p)],
                           env=env, stdout=subprocess.DEVNULL, stderr=_node_log(rate))
     os.environ.update(ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -110,22 +112,48 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     node.destroy_node()
     rclpy.shutdown()
     lat = np.array(latencies) if latencies else np.array([np.nan])
-    live_ate = None
+    live_ate, final = None, {}
     if n_frames <= len(frames) and len(poses) > 10:  # (a looped drive has no single ground truth)
         from sginit_ros.data.trajectory_io import tum_rows_to_matrices
-        from sginit_ros.eval.trajectory_metrics import trajectory_errors
 
         known = [(k, row) for k, row in poses if k is not None]
-        err = trajectory_errors(gt[[k for k, _ in known]], tum_rows_to_matrices(np.array([row for _, row in known])))
-        live_ate = round(100 * err["ate_sim3"] / err["path_length_m"], 3)
+        live_ate = _ate_pct(gt[[k for k, _ in known]], tum_rows_to_matrices(np.array([row for _, row in known])))
+        final = _final_trajectory_score(out_dir, sent, gt)
     return {"rate_hz": rate, "frames_sent": n_frames, "odometry_received": len(latencies),
             "images_received": int(diag.get("images", -1)),  # (sent - this: lost in transport, best effort)
             "drops": int(diag.get("queue_drops", -1)), "processed_fps": float(diag.get("fps", "nan")),
             "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1), "vo_node_rss_mb": rss,
-            "odometry_ate_sim3_pct_of_path": live_ate,
+            "odometry_ate_sim3_pct_of_path": live_ate, **final,
             "keyframes": int(diag.get("keyframes", -1)), "tracker_resets": int(diag.get("worker_resets", -1)),
             "engine_errors": int(diag.get("worker_engine_errors", -1)), "vo_node_exit": vo.returncode}
+
+
+def _ate_pct(gt: np.ndarray, est: np.ndarray) -> float:
+    from sginit_ros.eval.trajectory_metrics import trajectory_errors
+
+    err = trajectory_errors(gt, est)
+    return round(100 * err["ate_sim3"] / err["path_length_m"], 3)
+
+
+def _final_trajectory_score(out_dir: str, sent: dict, gt: np.ndarray) -> dict:
+    """ATE-dagger of the TUM file vo_node wrote at shutdown; its stamps are the images' (to the
+    nanosecond in the file's 9 decimals), so each row maps back to the frame sent with it."""
+    from sginit_ros.data.trajectory_io import read_tum
+
+    files = sorted(Path(out_dir).glob("*_tum.txt"))
+    if not files:
+        return {"trajectory_written": False}
+    stamps, poses = read_tum(files[-1])
+    sent_s, sent_k = (np.array(v) for v in zip(*sorted((sec + nsec * 1e-9, k) for (sec, nsec), k in sent.items())))
+    right = np.clip(np.searchsorted(sent_s, stamps), 1, len(sent_s) - 1)
+    nearest = np.where(np.abs(sent_s[right - 1] - stamps) < np.abs(sent_s[right] - stamps), right - 1, right)
+    rows = np.flatnonzero(np.abs(sent_s[nearest] - stamps) < 1e-4)  # (frames are sent >= 1 ms apart)
+    ks = sent_k[nearest[rows]]
+    if len(ks) < 10:
+        return {"trajectory_written": True, "trajectory_frames": len(ks)}
+    return {"trajectory_written": True, "trajectory_frames": len(ks),
+            "trajectory_ate_sim3_pct_of_path": _ate_pct(gt[ks], poses[rows])}
 
 
 def main() -> None:

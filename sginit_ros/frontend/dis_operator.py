@@ -19,8 +19,10 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
-           "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+from sginit_ros.config import DIS_PRESETS
+
+# (the names come from the config, which validates them without importing OpenCV)
+PRESETS = {name: getattr(cv2, f"DISOPTICAL_FLOW_PRESET_{name.upper()}") for name in DIS_PRESETS}
 
 
 class UpdateOperator(Protocol):

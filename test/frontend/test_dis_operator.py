@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.frontend.dis_operator import DisFlowOperator, DisParams, full_grid
+from sginit_ros.config import DIS_PRESETS
+from sginit_ros.frontend.dis_operator import DisFlowOperator, DisParams, full_grid, make_dis
 from test.frontend.true_flow import true_flow, visible
 
 EDGES = [(0, 1), (1, 0), (1, 2), (2, 1), (2, 3), (3, 2)]
@@ -14,6 +15,15 @@ EDGES = [(0, 1), (1, 0), (1, 2), (2, 1), (2, 3), (3, 2)]
 def images():
     src = SyntheticSource("urban", frames=8, seed=102, size=(96, 320))
     return {k: cv2.cvtColor(src[2 * k].image, cv2.COLOR_RGB2GRAY) for k in range(4)}
+
+
+def test_every_preset_the_config_accepts_builds_its_own_dis():
+    """The config validates preset names without OpenCV; each must map to a distinct DIS setting."""
+    finest = {name: make_dis(name).getFinestScale() for name in DIS_PRESETS}
+    iterations = {name: make_dis(name).getGradientDescentIterations() for name in DIS_PRESETS}
+    assert len(set(zip(finest.values(), iterations.values()))) == len(DIS_PRESETS)
+    with pytest.raises(ValueError, match="unknown DIS preset"):
+        make_dis("slow")
 
 
 @pytest.mark.parametrize("window, pairs_recomputed", [(0, 3), (2, 2)])
