@@ -265,10 +265,6 @@ class VisualOdometry:
         if self._mf_flow is not None:
             n = self._mf_count
             init = np.ascontiguousarray(self._mf_flow * ((n + 1) / n), dtype=np.float32)
-        elif last.depth_input is not None and last.flow_from_prev is not None and self.initialized:
-            # DepthNet for `last` still waits on the mapper, so a flow guess would rest on a flat
-            # placeholder depth: carry the flow that led to `last` over instead (image-space constant velocity)
-            init = np.ascontiguousarray(-invert_flow(last.flow_from_prev), dtype=np.float32)
         elif hasattr(self.initializer, "flow_guess") and (self.initialized or (
                 self.cfg.warmup_flow_guess and last.prior_disp is not None)):
             # the priors' motion and depth give the first frame after a keyframe a start

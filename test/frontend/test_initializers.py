@@ -314,47 +314,6 @@ def test_background_mapping_runs_depthnet_on_the_mapper_not_in_track(priors, mon
     assert torch.allclose(vo.keyframes[0].prior_disp, expected, atol=1e-6)
 
 
-def test_a_keyframe_waiting_for_depthnet_gives_the_motion_filter_the_carried_flow_not_a_guess(priors):
-    """Background mapping: until the mapper has run DepthNet, a keyframe's depth is a flat
-    placeholder, and a flow guess resting on it misleads the motion filter; the next frame's DIS
-    starts from the flow that led to that keyframe, carried over, instead."""
-    from sginit_ros.frontend.dis_operator import invert_flow
-
-    src = SyntheticSource("fast", frames=16, seed=7, size=(96, 320))
-    vo = build_vo(_cfg("sginit"), priors)
-    vo.background_mapping = True
-    guessed_from, starts = [], []
-    original = vo.initializer.flow_guess
-    vo.initializer.flow_guess = lambda last, *a: guessed_from.append(last.id) or original(last, *a)
-
-    class Spy:  # (a cv2 DIS object's methods cannot be replaced)
-        def __init__(self, dis):
-            self.dis = dis
-
-        def calc(self, a, b, init):
-            starts.append(None if init is None else init.copy())
-            return self.dis.calc(a, b, init)
-
-    vo.motion_dis = Spy(vo.motion_dis)
-    frames = iter(src)
-    while not vo.initialized:
-        vo.track(next(frames))
-        if vo.has_pending:
-            vo.map_pending()  # the warm-up only: later keyframes keep waiting for DepthNet
-    deferred = 0
-    for f in frames:
-        last = vo.keyframes[vo.active[-1]]
-        waiting = last.depth_input is not None and last.flow_from_prev is not None and vo._mf_flow is None
-        guessed_from.clear()
-        starts.clear()
-        vo.track(f)
-        if waiting:
-            deferred += 1
-            assert last.id not in guessed_from
-            assert np.array_equal(starts[-1], np.ascontiguousarray(-invert_flow(last.flow_from_prev)))
-    assert deferred >= 2
-
-
 @pytest.mark.parametrize("mode, preset", [("default", "ultrafast"), ("default_cv", "ultrafast"), ("sginit", "medium"),
                                           ("sginit_warmup_only", "ultrafast"), ("depth_only", "ultrafast"),
                                           ("pose_only", "ultrafast")])
