@@ -113,11 +113,16 @@ class SGInit:
         return self.use_pose
 
     @property
+    def is_full_method(self) -> bool:
+        """Both priors for every keyframe (mode sginit), not one of the paper's ablations."""
+        return self.use_depth and self.use_pose and not self.warmup_only
+
+    @property
     def motion_filter_preset(self) -> str:
         """frontend.motion_filter_preset "auto": medium for the full SG-Init, whose motion filter
         starts from the priors' flow (16 drives: fast 0.675 -> 0.304%, urban 0.353 -> 0.202% ATE-dagger
         medians, docs/RESULTS.md); the ablations keep ultrafast, as measured in their table."""
-        return "medium" if self.use_depth and self.use_pose and not self.warmup_only else "ultrafast"
+        return "medium" if self.is_full_method else "ultrafast"
 
     @property
     def scale_anchor_gain(self) -> float:
@@ -125,7 +130,7 @@ class SGInit:
         0.256 -> 0.097%, fast 0.276 -> 0.123%, turns 0.668 -> 0.285%, lowtexture 0.790 -> 0.566%; kitti_seq_a,
         where the synthetic-trained DepthNet meets real images, 0.150 -> 0.188%; gain 0.1 and 0.2 were worse
         on urban and fast; docs/RESULTS.md); the ablations stay as measured in their table."""
-        return 0.05 if self.use_depth and self.use_pose and not self.warmup_only else 0.0
+        return 0.05 if self.is_full_method else 0.0
 
     @property
     def induces_edge_flow(self) -> bool:
