@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
 """Per-call time of the priors networks (DepthNet inverse depth, PoseNet relative pose) in fp32
-and bf16, as JSON: medians over --calls calls after warm-up, the two precisions alternated
---rounds times in one process, so the ratio compares like with like. Also how far bf16's
-outputs are from fp32's. Goal (issue 7): >= 10 frames/s for the whole SG-Init pipeline, of
-which the networks take about a third on 2 cores."""
+and bf16, each in the channels-last layout Priors uses and in the plain (contiguous) one, as
+JSON: medians over --calls calls after warm-up, the variants alternated --rounds times in one
+process, so the ratios compare like with like. Also how far bf16's outputs are from fp32's,
+and the plain layout's from channels-last's. Goal (issue 7): >= 10 frames/s for the whole
+SG-Init pipeline, of which the networks take about a fifth on 2 cores."""
 import argparse
 import json
 import statistics
@@ -41,6 +42,7 @@ def main() -> None:
     src = SyntheticSource("fast", frames=2, seed=1, size=(192, 640))
     images = [src[0].image, src[1].image]
     nets = {p: Priors(ckpt, precision=p) for p in ("fp32", "bf16")}
+    nets.update({f"{p}_plain": Priors(ckpt, precision=p, channels_last=False) for p in ("fp32", "bf16")})
     x = {p: [pri.prepare(im) for im in images] for p, pri in nets.items()}
     runs = {f"{p}_{n}": [] for p in nets for n in ("depth_ms", "pose_ms")}
     for _ in range(args.rounds):
@@ -54,6 +56,11 @@ def main() -> None:
         result[key + "_runs"] = [round(v, 1) for v in values]
     for n in ("depth", "pose"):
         result[f"{n}_speedup_bf16"] = round(result[f"fp32_{n}_ms"] / result[f"bf16_{n}_ms"], 2)
+        for p in ("fp32", "bf16"):  # what the channels-last layout buys over the plain one
+            result[f"{p}_{n}_speedup_channels_last"] = round(result[f"{p}_plain_{n}_ms"] / result[f"{p}_{n}_ms"], 2)
+    for p in ("fp32", "bf16"):
+        a, b = (nets[q].inv_depth(x[q][0]) for q in (p, f"{p}_plain"))
+        result[f"{p}_plain_inv_depth_max_rel_diff"] = float(f"{float(((a - b).abs() / a).max()):.2e}")
     a, b = (nets[p].inv_depth(x[p][0]) for p in ("fp32", "bf16"))
     result["bf16_inv_depth_median_rel_diff"] = round(float(((a - b).abs() / a).median()), 4)
     ta, tb = (nets[p].relative_pose(x[p][0], x[p][1])[0, :3, 3] for p in ("fp32", "bf16"))

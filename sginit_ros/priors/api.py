@@ -59,16 +59,21 @@ def images_to_tensor(images) -> torch.Tensor:
 
 class Priors:
     """precision: the networks' arithmetic (config.PRIORS_PRECISIONS); inputs and inverse depths
-    stay float32, and the pose vector becomes its matrix in float64."""
+    stay float32, and the pose vector becomes its matrix in float64. channels_last: the networks'
+    memory layout (the same numbers; bench/priors_speed.py compares the two)."""
 
-    def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32"):
+    def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32",
+                 channels_last: bool = True):
         self.device = resolve_device(device)
         self.dtype = resolve_precision(precision, self.device)
         self.meta = checkpoint.meta
-        nets = (checkpoint.depth_net, checkpoint.pose_net)
-        if self.dtype != torch.float32:  # (Module.to converts in place: the caller's checkpoint stays fp32)
-            nets = tuple(copy.deepcopy(net) for net in nets)
-        self.depth_net, self.pose_net = (net.to(self.device, self.dtype).eval() for net in nets)
+        # Copies (Module.to converts in place: the caller's checkpoint stays as it is), by default in
+        # channels-last layout: oneDNN's convolutions run faster on it (bf16, 96x320 on 2 cores: DepthNet
+        # 23.4 -> 17.4 ms, PoseNet 14.3 -> 10.4 ms; docs/RESULTS.md, seventeenth stop)
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        self.depth_net, self.pose_net = (
+            copy.deepcopy(net).to(self.device, self.dtype, memory_format=self.memory_format).eval()
+            for net in (checkpoint.depth_net, checkpoint.pose_net))
 
     @classmethod
     def from_file(cls, path: str | Path, device: str = "cpu", precision: str = "fp32") -> "Priors":
@@ -88,12 +93,15 @@ class Priors:
             x = F.interpolate(x, size=self.size, mode="bilinear", align_corners=False, antialias=True)
         return x
 
+    def _net_input(self, x: torch.Tensor) -> torch.Tensor:
+        return x.to(self.dtype, memory_format=self.memory_format)
+
     @torch.inference_mode()
     def inv_depth(self, images, size: tuple[int, int] | None = None) -> torch.Tensor:
         """B×1×H×W inverse depth (at the input size unless `size` is given), prior's scale."""
         x_in = images_to_tensor(images)
         out_size = tuple(size) if size else tuple(x_in.shape[-2:])
-        sig = self.depth_net(self.prepare(x_in).to(self.dtype))[0].float()
+        sig = self.depth_net(self._net_input(self.prepare(x_in)))[0].float()
         inv = sigmoid_to_inv_depth(sig, self.meta.min_depth, self.meta.max_depth)
         if tuple(inv.shape[-2:]) != out_size:
             # resampling depth (not inverse depth) keeps far structure from being smeared
@@ -103,7 +111,7 @@ class Priors:
     @torch.inference_mode()
     def relative_pose(self, img_a, img_b) -> torch.Tensor:
         """B×4×4 T_a_b: the pose of frame b in frame a's camera coordinates."""
-        vec = self.pose_net.vector(self.prepare(img_a).to(self.dtype), self.prepare(img_b).to(self.dtype))
+        vec = self.pose_net.vector(self._net_input(self.prepare(img_a)), self._net_input(self.prepare(img_b)))
         T_b_a = vector_to_transform(vec.double(), self.pose_net.pose_format)
         return torch.linalg.inv(T_b_a)
 

@@ -117,6 +117,29 @@ def test_bf16_priors_match_fp32_and_leave_the_checkpoint_fp32(checkpoint):
         Priors(checkpoint, precision="fp16")
 
 
+def test_priors_run_channels_last_copies_with_the_checkpoints_outputs(checkpoint):
+    """Priors converts copies of the networks to channels-last (faster convolutions): the same
+    numbers as the checkpoint's own networks, and the checkpoint keeps its layout."""
+    frames = torch.rand(2, 3, *SIZE)
+    priors = Priors(checkpoint, precision="fp32")
+    for net in (priors.depth_net, priors.pose_net):
+        assert net.encoder.encoder.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    assert checkpoint.depth_net.encoder.encoder.conv1.weight.is_contiguous()
+    assert not checkpoint.depth_net.encoder.encoder.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        sig = checkpoint.depth_net.eval()(frames[:1])[0]
+        vec = checkpoint.pose_net.eval().vector(frames[:1], frames[1:])
+    inv = priors.inv_depth(frames[:1])
+    lo, hi = 1 / checkpoint.meta.max_depth, 1 / checkpoint.meta.min_depth
+    assert torch.allclose(inv, lo + (hi - lo) * sig, rtol=1e-4, atol=1e-6)
+    with torch.inference_mode():
+        assert torch.allclose(priors.pose_net.vector(priors._net_input(frames[:1]), priors._net_input(frames[1:])),
+                              vec, rtol=1e-4, atol=1e-6)
+    plain = Priors(checkpoint, precision="fp32", channels_last=False)  # (bench/priors_speed.py's baseline)
+    assert plain.depth_net.encoder.encoder.conv1.weight.is_contiguous()
+    assert torch.allclose(plain.inv_depth(frames[:1]), inv, rtol=1e-4, atol=1e-6)
+
+
 def _monodepth2_layout(ckpt, folder):
     """Write a Monodepth2 model folder by its documented key layout."""
     folder.mkdir()

@@ -1,0 +1,89 @@
+#!/usr/bin/env python3
+"""The pipeline's work, and the frames/s it allows: one init mode on one rendered drive, run as
+`sginit run` runs it, once with every pool of the engine at one thread (torch, OpenCV, the
+update operator's DIS), whose wall time is then its work in CPU seconds, and once at --threads;
+the two are alternated --rounds times in one process. Prints JSON: each setting's frames/s and
+CPU time, and the bound the work sets at --threads cores, frames / (work / threads), which no
+scheduling of the same work can beat. Goal (issue 7): >= 10 frames/s for the full SG-Init
+pipeline at 192x640, priors included.
+
+  .venv/bin/python bench/pipeline_work.py --preset fast --seed 1
+  .venv/bin/python bench/pipeline_work.py --preset urban --seed 2 --mode default
+"""
+import argparse
+import json
+import resource
+import statistics
+import time
+from dataclasses import replace
+
+import cv2
+import torch
+
+from sginit_ros.ablation import PRESETS, PRIOR_FREE_MODES, _Frames, _run_one
+from sginit_ros.config import INIT_MODES, SginitConfig
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.demo import DEMO_PRIORS
+from sginit_ros.priors.api import Priors
+
+
+def _cpu_s() -> float:
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    return use.ru_utime + use.ru_stime
+
+
+def _timed_run(drive, cfg, priors, threads: int) -> dict:
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+    cfg = replace(cfg, frontend=replace(cfg.frontend, flow_threads=threads))
+    cpu, wall = _cpu_s(), time.perf_counter()
+    row = _run_one(drive, cfg, priors)
+    return {"wall_s": time.perf_counter() - wall, "cpu_s": _cpu_s() - cpu, "fps": row["fps"],
+            "ate_sim3_pct": row["ate_sim3_pct"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="fast", choices=PRESETS)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--size", type=int, nargs=2, default=(192, 640), metavar=("H", "W"))
+    ap.add_argument("--mode", default="sginit", choices=INIT_MODES)
+    ap.add_argument("--priors", default=str(DEMO_PRIORS), help="checkpoint (default: the shipped demo priors)")
+    ap.add_argument("--threads", type=int, default=2, help="the cores to bound for (default 2)")
+    ap.add_argument("--rounds", type=int, default=2)
+    args = ap.parse_args()
+    if args.threads < 2 or args.rounds < 1 or args.frames < 10:
+        ap.error("--threads >= 2, --rounds >= 1 and --frames >= 10")
+    cfg = SginitConfig()
+    cfg = replace(cfg, init=replace(cfg.init, mode=args.mode),
+                  frontend=replace(cfg.frontend, image_height=args.size[0], image_width=args.size[1])).validate()
+    priors = None if args.mode in PRIOR_FREE_MODES else Priors.from_file(args.priors, cfg.device,
+                                                                         cfg.init.priors_precision)
+    src = SyntheticSource(args.preset, frames=args.frames, seed=args.seed, size=tuple(args.size))
+    drive = _Frames(f"{args.preset}/{args.seed}", list(src), src.gt_poses)
+    _timed_run(drive, cfg, priors, args.threads)  # (warm-up: first calls allocate and pick kernels)
+    runs = {1: [], args.threads: []}
+    for r in range(args.rounds):
+        for threads in ((1, args.threads) if r % 2 == 0 else (args.threads, 1)):
+            runs[threads].append(_timed_run(drive, cfg, priors, threads))
+    work = statistics.median(run["wall_s"] for run in runs[1])
+    out = {"preset": args.preset, "seed": args.seed, "frames": args.frames, "size": list(args.size),
+           "mode": args.mode, "priors": None if priors is None else args.priors, "rounds": args.rounds,
+           "work_cpu_s": round(work, 2),
+           # (at one thread CPU time equals wall time: a check that nothing else ran meanwhile)
+           "one_thread_cpu_over_wall": round(statistics.median(run["cpu_s"] / run["wall_s"] for run in runs[1]), 3),
+           f"fps_bound_{args.threads}_cores": round(args.frames / (work / args.threads), 2)}
+    for threads, rows in runs.items():
+        out[f"fps_{threads}_threads"] = round(statistics.median(row["fps"] for row in rows), 2)
+        out[f"fps_{threads}_threads_runs"] = [row["fps"] for row in rows]
+        out[f"cpu_s_{threads}_threads"] = round(statistics.median(row["cpu_s"] for row in rows), 2)
+    out[f"share_of_bound_{args.threads}_threads"] = round(
+        out[f"fps_{args.threads}_threads"] / out[f"fps_bound_{args.threads}_cores"], 3)
+    # the thread count changes no number
+    out["ate_sim3_pct"] = sorted({row["ate_sim3_pct"] for rows in runs.values() for row in rows})
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
