@@ -17,14 +17,18 @@ import statistics
 import time
 from dataclasses import replace
 
-import cv2
-import torch
+from sginit_ros.openmp import limit_spinning
 
-from sginit_ros.ablation import PRESETS, PRIOR_FREE_MODES, _Frames, _run_one
-from sginit_ros.config import INIT_MODES, SginitConfig
-from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.demo import DEMO_PRIORS
-from sginit_ros.priors.api import Priors
+limit_spinning()  # as `sginit run` runs: before torch loads
+
+import cv2  # noqa: E402
+import torch  # noqa: E402
+
+from sginit_ros.ablation import PRESETS, PRIOR_FREE_MODES, _Frames, _run_one  # noqa: E402
+from sginit_ros.config import INIT_MODES, SginitConfig  # noqa: E402
+from sginit_ros.data.synthetic import SyntheticSource  # noqa: E402
+from sginit_ros.demo import DEMO_PRIORS  # noqa: E402
+from sginit_ros.priors.api import Priors  # noqa: E402
 
 
 def _cpu_s() -> float:

@@ -11,6 +11,7 @@ from pathlib import Path
 from sginit_ros import __version__
 from sginit_ros.config import ConfigError
 from sginit_ros.data.frame import DataError
+from sginit_ros.openmp import limit_spinning
 
 
 @contextmanager
@@ -282,9 +283,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+ENGINE_COMMANDS = ("run", "demo", "bench")  # where the OpenMP spin setting was measured
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in ENGINE_COMMANDS:
+        limit_spinning()
     try:
         return args.func(args)
     except (DataError, ConfigError, ValueError, FileNotFoundError) as exc:
