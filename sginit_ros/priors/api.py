@@ -68,8 +68,8 @@ class Priors:
         self.dtype = resolve_precision(precision, self.device)
         self.meta = checkpoint.meta
         # Copies (Module.to converts in place: the caller's checkpoint stays as it is), by default in
-        # channels-last layout: oneDNN's convolutions run faster on it (bf16, 96x320 on 2 cores: DepthNet
-        # 23.4 -> 17.4 ms, PoseNet 14.3 -> 10.4 ms; docs/RESULTS.md, seventeenth stop)
+        # channels-last layout: oneDNN's convolutions run faster on it (bench/priors_speed.py, bf16, 96x320
+        # on 2 cores: DepthNet 21.4 -> 17.9 ms, PoseNet 13.0 -> 11.0 ms; docs/RESULTS.md, seventeenth stop)
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.depth_net, self.pose_net = (
             copy.deepcopy(net).to(self.device, self.dtype, memory_format=self.memory_format).eval()
