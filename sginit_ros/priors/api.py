@@ -3,6 +3,7 @@ chained trajectory from the trained networks, on CPU or CUDA."""
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +22,19 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+# "0" or "1" overrides the CPU check (the suite runs both ways; a user can force either)
+NATIVE_BF16_ENV = "SGINIT_NATIVE_BF16"
+
+
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU computes bf16 in hardware (AVX512-BF16 or AMX), where oneDNN's bf16
-    convolutions beat fp32; elsewhere bf16 is emulated and slower."""
+    convolutions beat fp32; elsewhere bf16 is emulated and slower. SGINIT_NATIVE_BF16=0/1
+    overrides the answer."""
+    forced = os.environ.get(NATIVE_BF16_ENV, "").strip()
+    if forced in ("0", "1"):
+        return forced == "1"
+    if forced:
+        raise PriorsError(f"{NATIVE_BF16_ENV} must be 0 or 1, got {forced!r}")
     try:
         flags = Path("/proc/cpuinfo").read_text()
         onednn_bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())  # (a private torch call: guarded)

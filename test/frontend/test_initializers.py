@@ -6,6 +6,7 @@ import torch
 from sginit_ros.config import INIT_MODES, SginitConfig, from_flat
 from sginit_ros.data.frame import DataError, resize_frame
 from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.frontend.dba import ScalePrior, log_depth_information
 from sginit_ros.pipeline import PRIOR_MODES, build_vo
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
@@ -128,7 +129,6 @@ def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monk
     """Off before the warm-up has set the map's scale against DepthNet's; after it, every window
     BA pulls each keyframe's information-weighted log(map / DepthNet) toward that ratio."""
     import sginit_ros.frontend.vo as vo_module
-    from sginit_ros.frontend.dba import ScalePrior, log_depth_information
 
     src = list(SyntheticSource("urban", frames=24, seed=7, size=(96, 320)))
 
@@ -196,8 +196,13 @@ def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, ga
         if job.scale_target is None:  # nothing to hold yet: the BA's result as it is
             assert torch.equal(G, G_ba) and torch.equal(disp, disp_ba)
         else:
-            before, after = (vo._observed_prior_scale(job.depthnet, g, d, tw, ii, jj)
-                             for g, d in ((G_ba, disp_ba), (G, disp)))
+            # Both measured with the information the BA's result gives: a similarity leaves every
+            # flow as it is, but the projection's fixed near limit (MIN_DEPTH map units) is not
+            # scale-free, so re-measuring after it can flip a few pixels' validity (CPU-dependent)
+            term = ScalePrior.build(job.depthnet, log_depth_information(G_ba, disp_ba, vo.K_ba, ii, jj, tw), 1.0)
+            has = term.u.sum(1) > 0
+            before, after = (float(torch.exp(term.mean_log_ratio(d)[has].median())) for d in (disp_ba, disp))
+            assert before == pytest.approx(vo._observed_prior_scale(job.depthnet, G_ba, disp_ba, tw, ii, jj), rel=1e-12)
             logs.append((np.log(before / job.scale_target), np.log(after / job.scale_target)))
             # (the oldest camera, the centre of the similarity, stays where the BA put it)
             assert torch.allclose(G[0], G_ba[0], atol=1e-12)

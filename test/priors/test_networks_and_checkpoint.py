@@ -117,6 +117,19 @@ def test_bf16_priors_match_fp32_and_leave_the_checkpoint_fp32(checkpoint):
         Priors(checkpoint, precision="fp16")
 
 
+def test_the_native_bf16_check_can_be_forced_either_way(monkeypatch):
+    from sginit_ros.priors.api import NATIVE_BF16_ENV, cpu_has_native_bf16, resolve_precision
+
+    for value, native, dtype in (("0", False, torch.float32), ("1", True, torch.bfloat16)):
+        monkeypatch.setenv(NATIVE_BF16_ENV, value)
+        assert cpu_has_native_bf16() is native
+        assert resolve_precision("auto", torch.device("cpu")) == dtype
+        assert resolve_precision("fp32", torch.device("cpu")) == torch.float32  # an explicit choice stands
+    monkeypatch.setenv(NATIVE_BF16_ENV, "yes")
+    with pytest.raises(PriorsError, match=NATIVE_BF16_ENV):
+        cpu_has_native_bf16()
+
+
 def test_priors_run_channels_last_copies_with_the_checkpoints_outputs(checkpoint):
     """Priors converts copies of the networks to channels-last (faster convolutions): the same
     numbers as the checkpoint's own networks, and the checkpoint keeps its layout."""
