@@ -14,9 +14,10 @@ vo_node:
       camera_info_topic: /camera/camera_info
       compressed: false      # true: sensor_msgs/CompressedImage on image_topic
       queue_size: 4          # frames waiting for the worker thread
+      max_stamp_jump_s: 10.0 # refuse a frame stamped this much after the previous one (0 = no limit)
     frames:                  # REP 105
       odom_frame: odom
-      camera_frame: ''       # empty: the images' header frame_id
+      camera_frame: ''       # empty: the images' header frame_id (else camera_optical_frame)
       base_frame: ''         # empty: publish the camera pose
       base_from_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # T_base_cam: x y z qx qy qz qw
       publish_tf: true

@@ -26,12 +26,14 @@ class InputConfig:
     camera_info_topic: str = "/camera/camera_info"
     compressed: bool = False  # subscribe to sensor_msgs/CompressedImage on image_topic
     queue_size: int = 4  # frames waiting for the worker; live mode drops the oldest
+    max_stamp_jump_s: float = 10.0  # a frame stamped more than this after the previous one is refused (a clock
+    # glitch), unless the next frame continues from it (a real gap: the tracker resets); 0 = no limit
 
 
 @dataclass
 class FramesConfig:
     odom_frame: str = "odom"
-    camera_frame: str = ""  # empty: the frame_id of the incoming images
+    camera_frame: str = ""  # empty: the frame_id of the incoming images (camera_optical_frame where that is empty)
     base_frame: str = ""  # empty: publish the camera pose; else the base pose
     # T_base_cam as x y z qx qy qz qw, used only when base_frame is set.
     base_from_camera: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
@@ -205,6 +207,8 @@ class SginitConfig:
             raise ConfigError("frames.base_from_camera needs 7 numbers: x y z qx qy qz qw")
         if self.engine_threads < 0:
             raise ConfigError(f"engine_threads must be >= 0 (0 = auto), got {self.engine_threads}")
+        if not self.input.max_stamp_jump_s >= 0:
+            raise ConfigError(f"input.max_stamp_jump_s must be >= 0, got {self.input.max_stamp_jump_s}")
         if self.input.queue_size < 1:
             raise ConfigError(f"input.queue_size must be >= 1, got {self.input.queue_size}")
         if not (self.device == "cpu" or self.device.startswith("cuda")):

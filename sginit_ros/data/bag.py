@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
+from sginit_ros.data.calibration import Calibration, calibration_from_msg
 from sginit_ros.data.frame import DataError, Frame
 from sginit_ros.data.image_codec import decode_compressed, decode_image
 from sginit_ros.data.ros_types import (CAMERA_INFO, COMPRESSED_IMAGE, IMAGE, ODOMETRY, pose_to_matrix,
                                        stamp_to_ns, typestore)
-from sginit_ros.geometry.camera import scale_intrinsics
 
 GT_TOPIC = "/ground_truth/odom"
 
@@ -97,17 +97,12 @@ class BagSource:
 
     def _read_camera_infos(self):
         self._info_times: list[int] = []
-        self._info_K: list[np.ndarray] = []
-        self._info_size: list[tuple[int, int]] = []
+        self._calibrations: list[Calibration] = []
         for con, t, raw in self._reader.messages(connections=[self._info_con]):
             msg = self._reader.deserialize(raw, con.msgtype)
-            K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
-            if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-                raise DataError(f"bag {self.path}: invalid camera matrix on {self.camera_info_topic} "
-                                f"at t={t} ns")
             self._info_times.append(t)
-            self._info_K.append(K)
-            self._info_size.append((int(msg.height), int(msg.width)))
+            self._calibrations.append(calibration_from_msg(msg, f"bag {self.path}: {self.camera_info_topic} "
+                                                                f"at t={t} ns"))
         if not self._info_times:
             raise DataError(f"bag {self.path}: topic {self.camera_info_topic} holds no messages")
 
@@ -125,13 +120,9 @@ class BagSource:
     def __len__(self) -> int:
         return int(self._image_con.msgcount)
 
-    def _intrinsics_at(self, log_time: int, size: tuple[int, int]) -> np.ndarray:
+    def _calibration_at(self, log_time: int) -> Calibration:
         # The latest camera_info at or before the image; the first one for images before it.
-        k = max(bisect.bisect_right(self._info_times, log_time) - 1, 0)
-        K, info_size = self._info_K[k], self._info_size[k]
-        if info_size != size and info_size[0] > 0 and info_size[1] > 0:
-            K = scale_intrinsics(K, info_size, size)  # camera_info for another (binned) size
-        return K.copy()
+        return self._calibrations[max(bisect.bisect_right(self._info_times, log_time) - 1, 0)]
 
     def _decode(self, raw: bytes, con) -> tuple[np.ndarray, int]:
         msg = self._reader.deserialize(raw, con.msgtype)
@@ -147,7 +138,8 @@ class BagSource:
         except DataError as exc:
             raise DataError(f"bag {self.path}, {self.image_topic} message {index}: {exc}") from exc
         stamp = stamp or log_time
-        return Frame(image, stamp, self._intrinsics_at(log_time, image.shape[:2]), index)
+        calibration = self._calibration_at(log_time)
+        return Frame(calibration.undistort(image), stamp, calibration.K_at(image.shape[:2]), index)
 
     def __iter__(self):
         try:

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from sginit_ros.data.frame import DataError, Frame
-from sginit_ros.data.image_codec import opencv_to_uint8_rgb
+from sginit_ros.data.image_codec import opencv_to_uint8_rgb, read_image_file
 from sginit_ros.data.trajectory_io import read_kitti_poses
 
 FLAT_IMAGE_DIRS = {"l": ("image_l", 0), "r": ("image_r", 1)}
@@ -104,10 +104,7 @@ class KittiOdometry:
             raise IndexError(i)
         i %= len(self)
         path = self.image_files[i]
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise DataError(f"cannot read image {path}")
-        return Frame(opencv_to_uint8_rgb(raw), int(self.stamps_ns[i]), self.K.copy(), i)
+        return Frame(opencv_to_uint8_rgb(read_image_file(path)), int(self.stamps_ns[i]), self.K.copy(), i)
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))
@@ -123,8 +120,8 @@ class KittiOdometry:
         path = self.depth_dir / self.image_files[i].name
         if not path.is_file():
             return None
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16:
+        raw = read_image_file(path)
+        if raw.dtype != np.uint16:
             raise DataError(f"{path} is not a KITTI depth PNG (uint16)")
         return decode_depth_png(raw)
 
@@ -132,4 +129,4 @@ class KittiOdometry:
         path = self.mask_dir / self.image_files[i].name
         if not path.is_file():
             return None
-        return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127
+        return read_image_file(path, cv2.IMREAD_GRAYSCALE) > 127

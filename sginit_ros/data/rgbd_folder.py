@@ -5,11 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from sginit_ros.data.frame import DataError, Frame
-from sginit_ros.data.image_codec import opencv_to_uint8_rgb
+from sginit_ros.data.image_codec import opencv_to_uint8_rgb, read_image_file
 from sginit_ros.geometry.camera import intrinsics_matrix
 
 
@@ -60,10 +59,8 @@ class RgbdFolder:
         return len(self.image_files)
 
     def __getitem__(self, i: int) -> Frame:
-        raw = cv2.imread(str(self.image_files[i]), cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise DataError(f"cannot read image {self.image_files[i]}")
-        return Frame(opencv_to_uint8_rgb(raw), int(self.stamps_ns[i]), self.K.copy(), i)
+        return Frame(opencv_to_uint8_rgb(read_image_file(self.image_files[i])), int(self.stamps_ns[i]),
+                     self.K.copy(), i)
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))
@@ -77,8 +74,8 @@ class RgbdFolder:
         for suffix in (".pgm", ".png"):
             path = self.root / "depth" / f"{stem}{suffix}"
             if path.is_file():
-                raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-                if raw is None or raw.dtype != np.uint16:
+                raw = read_image_file(path)
+                if raw.dtype != np.uint16:
                     raise DataError(f"{path} is not a uint16 depth image")
                 return raw.astype(np.float32) / self.depth_scale
         return None

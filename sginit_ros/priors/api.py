@@ -11,9 +11,10 @@ import torch
 import torch.nn.functional as F
 
 from sginit_ros.config import PRIORS_PRECISIONS
-from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsError, load_checkpoint
+from sginit_ros.priors.checkpoint import PriorsCheckpoint, load_checkpoint
 from sginit_ros.priors.depth_net import sigmoid_to_inv_depth
 from sginit_ros.priors.pose_net import vector_to_transform
+from sginit_ros.priors.state_file import PriorsError
 
 
 def resolve_device(name: str) -> torch.device:

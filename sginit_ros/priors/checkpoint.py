@@ -1,28 +1,21 @@
 """One checkpoint file holding both networks and what is needed to use them;
 importers for Monodepth2 folders and SC-Depth V3 Lightning files.
 
-Everything is read with torch.load(weights_only=True): a checkpoint is data
-and must never run code."""
+Everything is read as data (state_file.read_state_file): a checkpoint must never
+run code."""
 from __future__ import annotations
 
-import argparse
-import pickle
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
 
-from sginit_ros.data.frame import DataError
 from sginit_ros.priors.depth_net import DepthNet
 from sginit_ros.priors.pose_net import PoseNet
+from sginit_ros.priors.state_file import PriorsError, read_state_file
 
 FORMAT = "sginit_priors"
 VERSION = 1
-
-
-class PriorsError(DataError):
-    """A priors file is missing, unreadable or of the wrong kind (the message names it)."""
 
 
 @dataclass
@@ -43,43 +36,15 @@ class PriorsMeta:
     train_config: dict = field(default_factory=dict)
 
 
-class _LightningAttributeDict(dict):
-    """Stands in for Lightning's hyper-parameter dict so a .ckpt can be read as data."""
-
-
-def _stub(module: str, name: str):
-    cls = type(name, (_LightningAttributeDict,), {})
-    cls.__module__ = module
-    cls.__qualname__ = name
-    return cls
-
-
-# harmless containers that Lightning checkpoints pickle beside the weights
-_SAFE_CONTAINERS = [argparse.Namespace] + [
-    _stub(m, "AttributeDict") for m in ("pytorch_lightning.utilities.parsing", "lightning.fabric.utilities.data",
-                                        "lightning_fabric.utilities.data", "lightning.pytorch.utilities.parsing")]
-
-
-def read_state_file(path: str | Path) -> dict:
-    """torch.load a file as data only, with one clear error for anything else."""
-    path = Path(path)
-    if not path.is_file():
-        raise PriorsError(f"priors file {path} does not exist")
-    try:
-        with torch.serialization.safe_globals(_SAFE_CONTAINERS):
-            obj = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unsupported content"
-        raise PriorsError(f"{path}: refused, it holds more than weights ({first[:200]})") from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise PriorsError(f"{path}: not a readable PyTorch file ({str(exc).splitlines()[0][:200]})") from None
-    if not isinstance(obj, dict):
-        raise PriorsError(f"{path}: expected a dict of tensors, found {type(obj).__name__}")
-    return obj
-
-
-def _load_strict(net: torch.nn.Module, state: dict, what: str, path) -> None:
+def _load_strict(net: torch.nn.Module, state, what: str, path) -> None:
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise PriorsError(f"{path}: the {what} entry is not a dict of tensors")
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
+    expected = net.state_dict()
+    for k, v in state.items():
+        if k in expected and v.shape != expected[k].shape:
+            raise PriorsError(f"{path}: {what} weight {k} has shape {tuple(v.shape)}, the network needs "
+                              f"{tuple(expected[k].shape)}")
     missing, unexpected = net.load_state_dict(state, strict=False)
     # torchvision's unused classifier may be absent in encoder-only files
     missing = [k for k in missing if ".fc." not in k]

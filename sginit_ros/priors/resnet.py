@@ -7,6 +7,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from sginit_ros.priors.state_file import PriorsError, read_state_file
+
 # Monodepth2 / SC-Depth normalisation of RGB in [0, 1]
 IMAGE_MEAN = 0.45
 IMAGE_STD = 0.225
@@ -80,8 +82,6 @@ class ResnetEncoder(nn.Module):
 
     def load_imagenet(self, path: str | Path) -> None:
         """Load a torchvision resnet18 state-dict file (the user's own copy)."""
-        from sginit_ros.priors.checkpoint import PriorsError, read_state_file
-
         state = read_state_file(path)
         if "conv1.weight" not in state:
             raise PriorsError(f"{path}: not a torchvision ResNet-18 state dict (no conv1.weight)")

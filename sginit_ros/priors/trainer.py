@@ -17,13 +17,14 @@ from torch import nn
 
 from sginit_ros.data.frame import DataError
 from sginit_ros.priors.api import resolve_device
-from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsMeta, PriorsError, load_checkpoint, new_checkpoint
+from sginit_ros.priors.checkpoint import PriorsCheckpoint, PriorsMeta, load_checkpoint, new_checkpoint
 from sginit_ros.priors.dataset import TripletDataset, load_sequence
 from sginit_ros.priors.epipolar import mirror_rotations
 from sginit_ros.priors.depth_net import SCALES, sigmoid_to_inv_depth
 from sginit_ros.priors.losses import (edge_aware_smoothness, min_reprojection_loss, normal_loss, ranking_loss,
                                      rotation_loss, scale_invariant_log_loss)
 from sginit_ros.priors.reprojection import warp_source
+from sginit_ros.priors.state_file import PriorsError
 
 PROGRESS_EVERY = 50  # steps between progress lines when there is no terminal for the bar
 

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from sginit_ros.data.frame import DataError
+from sginit_ros.data.image_codec import read_image_file
 
 DEPTH_SUFFIXES = (".npy", ".npz", ".png", ".tif", ".tiff", ".exr", ".pfm")
 SIMULATED_MARKER = "SIMULATED_ZERO_SHOT.json"
@@ -29,9 +30,7 @@ def read_depth_file(path: Path) -> np.ndarray:
             with np.load(path, allow_pickle=False) as z:
                 arr = z[z.files[0]]
         else:
-            arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
-            if arr is None:
-                raise DataError(f"cannot read depth image {path}")
+            arr = read_image_file(path, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
     except (ValueError, OSError) as exc:
         raise DataError(f"cannot read depth file {path}: {exc}") from None
     arr = np.asarray(arr, dtype=np.float32).squeeze()

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sginit_ros.data.ros_types import depth_from_inv_depth
+from sginit_ros.ros.inputs import DEFAULT_CAMERA_FRAME
 
 POSITION_VAR = 1e-2
 ROTATION_VAR = 1e-3
@@ -105,10 +106,10 @@ class OutputPublisher:
         self.counts = {"odometry": 0, "path": 0, "keyframe_depth": 0, "tf": 0}
 
     def _child_frame(self, image_frame: str) -> str:
-        return self.cfg.frames.base_frame or self.cfg.frames.camera_frame or image_frame or "camera"
+        return self.cfg.frames.base_frame or self._camera_frame(image_frame)
 
     def _camera_frame(self, image_frame: str) -> str:
-        return self.cfg.frames.camera_frame or image_frame or "camera"
+        return self.cfg.frames.camera_frame or image_frame or DEFAULT_CAMERA_FRAME
 
     def _send(self, pub, msg, key: str, stamp_ns: int) -> None:
         if self.recorder is not None:  # first: a publish failing at shutdown must not lose the record

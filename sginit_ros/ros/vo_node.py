@@ -44,7 +44,6 @@ Examples:
   ros2 run sginit_ros vo_node --ros-args -p replay_bag:=kitti.bag -p record_out:=out.bag
 """
 
-WAIT_WARN_PERIOD_S = 5.0
 MEMORY_TRIM_PERIOD_S = 5.0
 SERVICE_TIMEOUT_S = 30.0
 
@@ -106,11 +105,9 @@ def _make_node_class():
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
     from std_srvs.srv import Trigger
 
-    from sginit_ros.data.frame import DataError, Frame
-    from sginit_ros.data.ros_types import stamp_to_ns
-    from sginit_ros.pipeline import build_vo, set_engine_threads
     from sginit_ros.allocator import release_free_memory
-    from sginit_ros.ros.convert import camera_info_to_K, image_from_msg
+    from sginit_ros.pipeline import build_vo, set_engine_threads
+    from sginit_ros.ros.inputs import InputGate
     from sginit_ros.ros.outputs import OutputPublisher
     from sginit_ros.ros.params import declare_config
     from sginit_ros.ros.worker import FrameItem, VoWorker
@@ -140,13 +137,10 @@ def _make_node_class():
                                        f"(frontend.motion_filter_preset {configured_preset}), scale anchor gain "
                                        f"{probe.scale_anchor_gain:g}")
             self.done = threading.Event()  # set when a replay has ended
-            self.counts = {"images": 0, "waiting_for_camera_info": 0, "malformed": 0, "frames": 0}
-            self.K = None
-            self.info_size = None
-            self._last_wait_warn = 0.0
+            self.gate = InputGate(self.cfg.frames.camera_frame, self.get_logger().warning)
             self._latency_ms: list[float] = []
             self._status = "waiting for camera_info"
-            self._DataError, self._Frame, self._FrameItem = DataError, Frame, FrameItem
+            self._FrameItem = FrameItem
             self.recorder = None
             if self.cfg.record_out:
                 from sginit_ros.ros.recorder import OutputBag
@@ -158,7 +152,8 @@ def _make_node_class():
             self.outputs = OutputPublisher(self, self.cfg, self.recorder, map_in_background=background)
             self.worker = VoWorker(lambda: build_vo(self.cfg, self.priors), self._on_output, self.get_logger().warning,
                                    live=live, queue_size=self.cfg.input.queue_size, background_mapping=background,
-                                   on_mapped=self.outputs.publish_map)
+                                   on_mapped=self.outputs.publish_map, max_stamp_jump_s=self.cfg.input.max_stamp_jump_s)
+            self.live = live
             # (coroutines: while they wait for the worker, the executor goes on taking images)
             self.create_service(Trigger, "~/reset", self._srv_reset)
             self.create_service(Trigger, "~/save_trajectory", self._srv_save)
@@ -181,6 +176,7 @@ def _make_node_class():
         def _start_replay(self):
             from rosgraph_msgs.msg import Clock
 
+            from sginit_ros.ros.inputs import DEFAULT_CAMERA_FRAME
             from sginit_ros.ros.outputs import stamp_msg
             from sginit_ros.ros.replay import BagReplay, open_replay_source
 
@@ -191,7 +187,7 @@ def _make_node_class():
                 clock_pub.publish(Clock(clock=stamp_msg(ns)))
 
             self._status = "replaying"
-            frame_id = self.cfg.frames.camera_frame or "camera_optical_frame"
+            frame_id = self.cfg.frames.camera_frame or DEFAULT_CAMERA_FRAME
             self.replay = BagReplay(source, self.worker, self.cfg.replay_rate, frame_id, publish_clock,
                                     self.get_logger().warning, threading.Event())
             self.get_logger().info(f"replaying {len(source)} frames of {source.image_topic} from {self.cfg.replay_bag} "
@@ -205,36 +201,20 @@ def _make_node_class():
 
         def _on_camera_info(self, msg: CameraInfo) -> None:
             try:
-                self.K, self.info_size = camera_info_to_K(msg)
-            except self._DataError as exc:
-                self.counts["malformed"] += 1
-                self.get_logger().warning(f"skipping camera_info: {exc}")
+                self.gate.on_camera_info(msg)
+            except Exception as exc:  # noqa: BLE001 - no message may end the node
+                self.gate.reject("internal_error", f"camera_info could not be handled: {exc!r}")
 
         def _on_image(self, msg) -> None:
-            self.counts["images"] += 1
-            if self.K is None:
-                self.counts["waiting_for_camera_info"] += 1
-                now = time.monotonic()
-                if now - self._last_wait_warn > WAIT_WARN_PERIOD_S:
-                    self._last_wait_warn = now
-                    self.get_logger().warning(
-                        f"no camera_info yet on {self.cfg.input.camera_info_topic}; dropping images from "
-                        f"{self.cfg.input.image_topic} ({self.counts['waiting_for_camera_info']} so far)")
-                return
+            c = self.cfg.input
             try:
-                image = image_from_msg(msg)
-            except self._DataError as exc:
-                self.counts["malformed"] += 1
-                self.get_logger().warning(f"skipping malformed image ({self.counts['malformed']} so far): {exc}")
+                accepted = self.gate.on_image(msg, c.image_topic, c.camera_info_topic)
+            except Exception as exc:  # noqa: BLE001 - no message may end the node
+                self.gate.reject("internal_error", f"image could not be handled: {exc!r}")
                 return
-            K = self.K
-            if self.info_size and self.info_size != image.shape[:2] and all(self.info_size):
-                from sginit_ros.geometry.camera import scale_intrinsics
-
-                K = scale_intrinsics(K, self.info_size, image.shape[:2])  # camera_info of another binning
-            frame = self._Frame(image, stamp_to_ns(msg.header.stamp), K, self.counts["frames"])
-            self.counts["frames"] += 1
-            self.worker.submit(self._FrameItem(frame, msg.header.frame_id, time.monotonic_ns()))
+            if accepted is not None:
+                frame, frame_id = accepted
+                self.worker.submit(self._FrameItem(frame, frame_id, time.monotonic_ns()))
 
         # ---------------------------------------------------------------- output
         def _on_output(self, output) -> None:
@@ -272,17 +252,16 @@ def _make_node_class():
         def _publish_diagnostics(self) -> None:
             import numpy as np
 
-            status = DiagnosticStatus(name="sginit_ros: vo_node", hardware_id="camera")
-            lost = self._status == "lost"
-            waiting = self.K is None and self.replay is None
-            status.level = DiagnosticStatus.WARN if (waiting or lost) else DiagnosticStatus.OK
-            status.message = self._status
+            w = self.worker
+            health = self.gate.health(self._status, self.live and self.replay is None, w.last_accepted,
+                                      w.last_refusal, w.refused_kinds)
+            status = DiagnosticStatus(name=f"sginit_ros: {self.get_name()}", hardware_id="camera", message=health.message,
+                                      level=getattr(DiagnosticStatus, health.level))
             lat = np.array(self._latency_ms) if self._latency_ms else None
-            values = dict(self.counts)
-            values.update({f"worker_{k}": v for k, v in self.worker.stats.items()})
-            values.update({"queue_drops": self.worker.stats["dropped"], "queued": self.worker.queued,
-                           "keyframes": self.worker.vo.keyframe_count,
-                           "fps": round(self.worker.processing_fps, 2),
+            values = dict(self.gate.counts)
+            values.update({f"worker_{k}": v for k, v in w.stats.items()})
+            values.update({"queue_drops": w.stats["dropped"], "queued": w.queued, "keyframes": w.vo.keyframe_count,
+                           "fps": round(w.processing_fps, 2),
                            "latency_ms_median": round(float(np.median(lat)), 1) if lat is not None else -1,
                            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1) if lat is not None else -1,
                            "odometry_published": self.outputs.counts["odometry"]})

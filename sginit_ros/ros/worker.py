@@ -17,6 +17,7 @@ import numpy as np
 
 from sginit_ros.data.frame import Frame
 from sginit_ros.frontend.vo import TrackResult
+from sginit_ros.ros.inputs import STAMP_REJECTIONS, RateLimitedWarnings, StampScreen
 
 
 @dataclass
@@ -47,7 +48,8 @@ class VoWorker:
 
     def __init__(self, make_vo: Callable, on_output: Callable[[WorkerOutput], None],
                  log_warning: Callable[[str], None], live: bool = True, queue_size: int = 4,
-                 background_mapping: bool = False, on_mapped: Callable | None = None):
+                 background_mapping: bool = False, on_mapped: Callable | None = None,
+                 max_stamp_jump_s: float = 0.0):
         self._make_vo = make_vo
         self.background_mapping = background_mapping
         self._on_mapped = on_mapped
@@ -61,7 +63,12 @@ class VoWorker:
         self._cond = threading.Condition()
         self._stopping = False
         self._busy = False
-        self.stats = {"processed": 0, "dropped": 0, "resets": 0, "engine_errors": 0, "mapping_runs": 0}
+        self.stats = {"processed": 0, "dropped": 0, "resets": 0, "engine_errors": 0, "mapping_runs": 0,
+                      **{kind: 0 for kind in STAMP_REJECTIONS}}
+        self._stamps = StampScreen(max_stamp_jump_s)
+        self._refusal_warnings = RateLimitedWarnings(log_warning)
+        self.last_accepted: float | None = None  # time.monotonic() of the newest frame tracked
+        self.last_refusal: float | None = None  # and of the newest refused
         self._map_wanted = False
         self._map_busy = False
         self._mapper_error: str | None = None  # set by the mapper, handled by the worker (it owns resets)
@@ -190,9 +197,19 @@ class VoWorker:
                 self._busy = False
                 self._cond.notify_all()
 
+    @property
+    def refused_kinds(self) -> tuple[str, ...]:
+        return tuple(k for k in STAMP_REJECTIONS if self.stats[k])
+
     def _process(self, item: FrameItem) -> None:
         frame = item.frame
-        reason = self._needs_reset(frame)
+        refusal, jump = self._stamps.screen(frame.stamp_ns)
+        if refusal is not None:  # before the engine sees it
+            self.stats[refusal] += 1
+            self.last_refusal = time.monotonic()
+            self._refusal_warnings(refusal, self.stats[refusal], f"skipping frame {frame.index}: {jump}")
+            return
+        reason = self._needs_reset(frame) or jump
         if self._mapper_error is not None:
             reason, self._mapper_error = self._mapper_error, None
         if reason:
@@ -206,6 +223,7 @@ class VoWorker:
             self._reset("engine error")
             return
         self._proc_ms.append(1000 * (time.perf_counter() - t))
+        self.last_accepted = time.monotonic()
         self._last_stamp, self._last_K, self._last_size = frame.stamp_ns, frame.K, frame.size
         self.stats["processed"] += 1
         latency = (time.monotonic_ns() - item.received_ns) / 1e6

@@ -1,13 +1,15 @@
 import argparse
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from sginit_ros.priors.api import Priors
-from sginit_ros.priors.checkpoint import (PriorsError, PriorsMeta, import_monodepth2, import_sc_depth,
-                                          load_checkpoint, new_checkpoint, read_state_file)
+from sginit_ros.priors.checkpoint import PriorsMeta, import_monodepth2, import_sc_depth, load_checkpoint, new_checkpoint
 from sginit_ros.priors.resnet import ResNet18
+from sginit_ros.priors.state_file import PriorsError, read_state_file
 
 SIZE = (64, 96)
 
@@ -238,3 +240,48 @@ def test_unreadable_or_unsafe_files_give_clear_errors(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
     with pytest.raises(PriorsError, match="missing"):
         import_monodepth2(tmp_path)
+
+
+def _bad_checkpoints(folder, good) -> dict:
+    """name -> path of a checkpoint broken in one way each."""
+    import pickle
+
+    data = good.read_bytes()
+    files = {"empty": b"", "truncated": data[:len(data) // 3], "random": np.random.default_rng(0).bytes(4000)}
+    paths = {}
+    for name, content in files.items():
+        paths[name] = folder / f"{name}.pt"
+        paths[name].write_bytes(content)
+    paths["pickled"] = folder / "pickled.pt"
+    torch.save({"x": _Evil()}, paths["pickled"])
+    paths["bare_pickle"] = folder / "bare_pickle.pt"
+    paths["bare_pickle"].write_bytes(pickle.dumps(_Evil(), protocol=4))
+    blob = torch.load(good, weights_only=True)
+    key = next(k for k in blob["depth_net"] if k.endswith("conv1.weight"))
+    blob["depth_net"][key] = torch.zeros(5, 5)
+    paths["wrong_shape"] = folder / "wrong_shape.pt"
+    torch.save(blob, paths["wrong_shape"])
+    return paths
+
+
+def test_every_broken_checkpoint_is_one_plain_line_and_exit_code_2(tmp_path, checkpoint, capsys):
+    from sginit_ros.cli import main
+
+    good = tmp_path / "good.pt"
+    checkpoint.save(good)
+    drive = tmp_path / "drive"
+    assert main(["synth", "--out", str(drive), "--frames", "2", "--size", "64x96"]) == 0
+    reasons = {"empty": "is empty", "truncated": "truncated or corrupt", "random": "not a PyTorch weights file",
+               "pickled": r"refused: it holds a Python object \(posix.system\)", "bare_pickle": "refused",
+               "wrong_shape": r"has shape \(5, 5\), the network needs \(64, 3, 7, 7\)"}
+    capsys.readouterr()
+    for name, path in _bad_checkpoints(tmp_path, good).items():
+        code = main(["run", "--input", str(drive), "--out", str(tmp_path / f"out_{name}"), "--init", "sginit",
+                     "--priors", str(path)])
+        err = capsys.readouterr().err
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert code == 2 and len(lines) == 1, (name, err)
+        assert lines[0].startswith("sginit run: error: ") and str(path) in lines[0], (name, lines)
+        assert re.search(reasons[name], lines[0]), (name, lines[0])
+        assert "\x1b" not in err and "torch.load" not in err and "weights_only" not in err, (name, err)
+    assert not Path("/tmp/sginit_should_not_exist").exists()
