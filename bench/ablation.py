@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The ablation (issue 7) as a bench script: the same as `sginit bench`.
+"""The ablation as a bench script: the same as `sginit bench`.
 
   .venv/bin/python bench/ablation.py --suite paper --priors guided=G.pt unguided=U.pt --out OUT
 """

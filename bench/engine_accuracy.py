@@ -6,7 +6,7 @@ included), per sequence, plus medians per preset.
 
 Sequences: synthetic presets (rendered in memory; seeds 1-3 are the benchmark
 seeds, never used to train the priors) and ../shared/data/kitti_seq_a.
-Targets (issue 4): urban 200 frames ATE-dagger <= 1% of path; kitti_seq_a
+Targets: urban 200 frames ATE-dagger <= 1% of path; kitti_seq_a
 ATE-dagger <= 0.05 m and scale-only <= 0.40 m; >= 10 frames/s at 192x640.
 
   .venv/bin/python bench/engine_accuracy.py --presets urban --seeds 1 2 3 --frames 200 --kitti
@@ -22,7 +22,7 @@ from pathlib import Path
 from sginit_ros.cli import GLOBAL_BA_PROFILES
 from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
-from sginit_ros.pipeline import build_vo
+from sginit_ros.engine import build_vo
 
 KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti_seq_a"
 
@@ -68,7 +68,7 @@ def main() -> None:
             src = SyntheticSource(preset, frames=args.frames, seed=seed, size=size)
             rows.append({"sequence": f"{preset}/{seed}", **run(src, cfg)})
     if args.kitti:
-        from sginit_ros.pipeline import open_source
+        from sginit_ros.data.sources import open_source
 
         rows.append({"sequence": "kitti_seq_a", **run(open_source(KITTI, camera="l"), cfg)})
     summary = {}

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """VO engine memory over a long drive, as JSON: resident memory (RSS) of this process
 at checkpoints, keyframes so far and frames/s of the engine alone (rendering is not
-timed), so "memory flat between 500 and 2000 frames" (issue 4) can be checked. With
+timed), so "memory flat between 500 and 2000 frames" can be checked. With
 --set frontend.final_global_ba=true the run ends with the global BA (peak RSS includes it).
 
 A drive of --loop-frames frames is rendered once and played forwards and backwards
@@ -26,7 +26,7 @@ from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
-from sginit_ros.pipeline import build_vo
+from sginit_ros.engine import build_vo
 from sginit_ros.allocator import release_free_memory
 
 
@@ -58,8 +58,7 @@ def main() -> None:
     images = [source[i].image for i in range(len(source))]
     order = ping_pong(len(images), args.frames)
     dt_ns = int(np.median(np.diff(source.stamps_ns))) if len(images) > 1 else 100_000_000
-    vo = build_vo(cfg)
-    vo.keep_retired_depth = not args.live
+    vo = build_vo(cfg, keep_retired_depth=not args.live)
     checkpoints, engine_s = [], 0.0
     wanted = sorted(c for c in set(args.checkpoints) if 0 < c <= args.frames)
     for n, i in enumerate(order):

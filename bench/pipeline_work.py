@@ -4,7 +4,7 @@
 update operator's DIS), whose wall time is then its work in CPU seconds, and once at --threads;
 the two are alternated --rounds times in one process. Prints JSON: each setting's frames/s and
 CPU time, and the bound the work sets at --threads cores, frames / (work / threads), which no
-scheduling of the same work can beat. Goal (issue 7): >= 10 frames/s for the full SG-Init
+scheduling of the same work can beat. Goal: >= 15 frames/s for the full SG-Init
 pipeline at 192x640, priors included.
 
   .venv/bin/python bench/pipeline_work.py --preset fast --seed 1
@@ -24,10 +24,11 @@ limit_spinning()  # as `sginit run` runs: before torch loads
 import cv2  # noqa: E402
 import torch  # noqa: E402
 
-from sginit_ros.ablation import PRESETS, PRIOR_FREE_MODES, _Frames, _run_one  # noqa: E402
-from sginit_ros.config import INIT_MODES, SginitConfig  # noqa: E402
+from sginit_ros.ablation import PRESETS, _Frames, _run_one  # noqa: E402
+from sginit_ros.config import SginitConfig  # noqa: E402
 from sginit_ros.data.synthetic import SyntheticSource  # noqa: E402
 from sginit_ros.demo import DEMO_PRIORS  # noqa: E402
+from sginit_ros.modes import INIT_MODES, MODE_NAMES, resolve_auto  # noqa: E402
 from sginit_ros.priors.api import Priors  # noqa: E402
 
 
@@ -48,11 +49,11 @@ def _timed_run(drive, cfg, priors, threads: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--preset", default="fast", choices=PRESETS)
+    ap.add_argument("--preset", default="fast", choices=sorted(PRESETS))
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--size", type=int, nargs=2, default=(192, 640), metavar=("H", "W"))
-    ap.add_argument("--mode", default="sginit", choices=INIT_MODES)
+    ap.add_argument("--mode", default="sginit", choices=MODE_NAMES)
     ap.add_argument("--priors", default=str(DEMO_PRIORS), help="checkpoint (default: the shipped demo priors)")
     ap.add_argument("--threads", type=int, default=2, help="the cores to bound for (default 2)")
     ap.add_argument("--rounds", type=int, default=2)
@@ -62,8 +63,9 @@ def main() -> None:
     cfg = SginitConfig()
     cfg = replace(cfg, init=replace(cfg.init, mode=args.mode),
                   frontend=replace(cfg.frontend, image_height=args.size[0], image_width=args.size[1])).validate()
-    priors = None if args.mode in PRIOR_FREE_MODES else Priors.from_file(args.priors, cfg.device,
-                                                                         cfg.init.priors_precision)
+    cfg = resolve_auto(cfg)
+    priors = Priors.from_file(args.priors, cfg.device, cfg.init.priors_precision) \
+        if INIT_MODES[args.mode].needs_priors else None
     src = SyntheticSource(args.preset, frames=args.frames, seed=args.seed, size=tuple(args.size))
     drive = _Frames(f"{args.preset}/{args.seed}", list(src), src.gt_poses)
     _timed_run(drive, cfg, priors, args.threads)  # (warm-up: first calls allocate and pick kernels)

@@ -3,7 +3,7 @@
 and bf16, each in the channels-last layout Priors uses and in the plain (contiguous) one, as
 JSON: medians over --calls calls after warm-up, the variants alternated --rounds times in one
 process, so the ratios compare like with like. Also how far bf16's outputs are from fp32's,
-and the plain layout's from channels-last's. Goal (issue 7): >= 10 frames/s for the whole
+and the plain layout's from channels-last's. Goal: >= 10 frames/s for the whole
 SG-Init pipeline, of which the networks take about a fifth on 2 cores."""
 import argparse
 import json
@@ -15,7 +15,8 @@ import torch
 
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.demo import DEMO_PRIORS
-from sginit_ros.priors.api import Priors, cpu_has_native_bf16
+from sginit_ros.cpu_info import cpu_has_native_bf16
+from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import load_checkpoint
 
 

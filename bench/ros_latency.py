@@ -10,7 +10,7 @@ judged. Without looping (--frames <= --drive-frames) it also scores against
 ground truth (ATE-dagger in % of path) the Odometry stream itself (the poses as
 published, before any later refinement) and the trajectory vo_node writes when
 it stops (refined keyframes, the frames between interpolated): what a live run
-at that rate ends with. Targets (issue 6) at 192x640: median
+at that rate ends with. Targets at 192x640: median
 <= 150 ms at 10 Hz, no drops at 10 Hz, bounded memory.
 SGINIT_BENCH_NODE_LOG=PREFIX keeps vo_node's log per rate.
 

@@ -2,7 +2,7 @@
 """Rendering speed of `sginit synth` (frames/s writing the KITTI layout), as JSON.
 
 Median over --repeats runs; the single-process run is the baseline measured in
-the same invocation.  Goal (issue 3): >= 5 frames/s at 192x640 on 2 cores.
+the same invocation.  Goal: >= 5 frames/s at 192x640 on 2 cores.
 """
 import argparse
 import json

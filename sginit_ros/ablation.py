@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sginit_ros.config import INIT_MODES, SginitConfig
+from sginit_ros.config import SginitConfig
 from sginit_ros.data.frame import DataError
+from sginit_ros.data.synth.presets import PRESETS
+from sginit_ros.modes import INIT_MODES, MODE_NAMES
 
-PRESETS = ("urban", "fast", "turns", "dynamic", "lowtexture")
-PRIOR_FREE_MODES = ("default", "default_cv")
-FAILURE_PCT = 5.0  # ATE-dagger above this % of the path length counts as a failure (issue 7)
+FAILURE_PCT = 5.0  # ATE-dagger above this % of the path length counts as a failure
 KITTI_SEQ_A = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_seq_a"
 
 
@@ -32,19 +32,24 @@ class Suite:
 
 SUITES = {
     "quick": Suite(("urban", "fast", "turns"), (1,), 60, ("default", "sginit", "posenet_only"), False),
-    "paper": Suite(PRESETS, (1, 2, 3), 100, INIT_MODES, True),
+    "paper": Suite(tuple(PRESETS), (1, 2, 3), 100, MODE_NAMES, True),
 }
 
 
 def with_modes(suite: Suite, modes) -> Suite:
-    """The suite restricted to `modes` (in INIT_MODES' order; empty or None: unchanged), e.g.
+    """The suite restricted to `modes` (in MODE_NAMES' order; empty or None: unchanged), e.g.
     to add one checkpoint's rows to a table without rerunning the prior-free modes."""
     if not modes:
         return suite
-    unknown = sorted(set(modes) - set(INIT_MODES))
+    unknown = sorted(set(modes) - set(MODE_NAMES))
     if unknown:
-        raise DataError(f"unknown init mode(s) {', '.join(unknown)}; choose from {', '.join(INIT_MODES)}")
-    return replace(suite, modes=tuple(m for m in INIT_MODES if m in set(modes)))
+        raise DataError(f"unknown init mode(s) {', '.join(unknown)}; choose from {', '.join(MODE_NAMES)}")
+    return replace(suite, modes=tuple(m for m in MODE_NAMES if m in set(modes)))
+
+
+def with_seeds(suite: Suite, seeds) -> Suite:
+    """The suite on other seeds (e.g. a block never used to choose a setting); empty: unchanged."""
+    return replace(suite, seeds=tuple(seeds)) if seeds else suite
 
 
 class _Frames:
@@ -57,7 +62,7 @@ class _Frames:
         return iter(self.frames)
 
 
-def _drives(suite: Suite, size: tuple[int, int], progress=None):
+def _drives(suite: Suite, size: tuple[int, int], progress=None, kitti: Path | None = None):
     from sginit_ros.data.synthetic import SyntheticSource
 
     for preset in suite.presets:
@@ -68,19 +73,21 @@ def _drives(suite: Suite, size: tuple[int, int], progress=None):
                 progress(f"rendered {preset}/{seed}")
             yield _Frames(f"{preset}/{seed}", frames, src.gt_poses)
     if suite.kitti:
-        if not KITTI_SEQ_A.is_dir():
-            raise DataError(f"{KITTI_SEQ_A} not found (the paper suite includes kitti_seq_a)")
-        from sginit_ros.pipeline import open_source
+        kitti = Path(kitti or KITTI_SEQ_A)
+        if not kitti.is_dir():
+            raise DataError(f"{kitti} not found (the paper suite includes kitti_seq_a; --kitti names it)")
+        from sginit_ros.data.sources import open_source
 
-        src = open_source(KITTI_SEQ_A)
+        src = open_source(kitti)
         yield _Frames("kitti_seq_a", list(src), src.gt_poses)
 
 
 def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
     """One mode on one drive, run as `sginit run` runs it (final global BA included when
     the config asks for it); fps counts the final optimisation too."""
+    from sginit_ros.engine import build_vo
     from sginit_ros.eval.trajectory_metrics import trajectory_errors
-    from sginit_ros.pipeline import build_vo, run_vo
+    from sginit_ros.pipeline import run_vo
 
     vo, traj, timing, statuses = run_vo(drive, cfg, vo=build_vo(cfg, priors))
     lost = statuses.get("lost", 0)
@@ -94,24 +101,27 @@ def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
 
 
 def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = None, progress=None,
-              on_row=None) -> list[dict]:
+              on_row=None, kitti: Path | None = None) -> list[dict]:
     """Rows (sequence, mode, priors label, metrics). Modes that need priors run
     once per checkpoint; the prior-free modes run once. on_row(rows) after each run
-    (so an interrupted hour-long suite keeps what it measured)."""
-    from sginit_ros.pipeline import set_engine_threads
+    (so an interrupted hour-long suite keeps what it measured). kitti: the kitti_seq_a folder."""
+    from sginit_ros.engine import set_engine_threads
+    from sginit_ros.modes import resolve_auto
     from sginit_ros.priors.api import Priors
 
     cfg = cfg or SginitConfig()
-    set_engine_threads(cfg, auto=0)  # as `sginit run`: engine_threads, else torch's default
-    needs = [m for m in suite.modes if m not in PRIOR_FREE_MODES]
+    resolved = resolve_auto(cfg)  # (each run resolves its mode's own frontend values)
+    set_engine_threads(resolved)  # as `sginit run`
+    needs = [m for m in suite.modes if INIT_MODES[m].needs_priors]
     if needs and not priors:
         raise DataError(f"modes {', '.join(needs)} need --priors LABEL=CKPT")
-    loaded = {label: Priors.from_file(path, cfg.device, cfg.init.priors_precision) for label, path in priors.items()}
+    loaded = {label: Priors.from_file(path, cfg.device, resolved.init.priors_precision)
+              for label, path in priors.items()}
     size = (cfg.frontend.image_height, cfg.frontend.image_width)
     rows = []
-    for drive in _drives(suite, size, progress):
+    for drive in _drives(suite, size, progress, kitti):
         for mode in suite.modes:
-            for label, pri in ([("-", None)] if mode in PRIOR_FREE_MODES else loaded.items()):
+            for label, pri in (loaded.items() if INIT_MODES[mode].needs_priors else [("-", None)]):
                 run_cfg = replace(cfg, init=replace(cfg.init, mode=mode))
                 rows.append({"sequence": drive.name, "mode": mode, "priors": label, **_run_one(drive, run_cfg, pri)})
                 if on_row:

@@ -4,14 +4,13 @@ engine's large, short-lived buffers.
 - reuse_freed_memory(): the BA allocates and frees tensors of several MB per Gauss-Newton step
   ((E, h, w, 2, 6) Jacobians: 8 MB for a 44-edge window). glibc hands out such blocks with a
   fresh mmap whose pages fault in zeroed, and unmaps them again on free, or trims them off the
-  heap top: ~480k page faults in a 100-frame drive. Kept in the heap they are reused
-  (fast seed 1: 80k faults, 1.2-1.3x the frames/s together with the BA's own changes;
-  docs/RESULTS.md, eleventh stop). Called by VisualOdometry.
+  heap top, a page fault per page per step. Kept in the heap they are reused. Called by
+  VisualOdometry.
 - release_free_memory(): malloc_trim(0) hands the free pages back. The frames' buffers
   (hundreds of kB each: images, flows) are allocated in one thread and freed in another,
   between long-lived small objects (retired keyframes, Path poses); glibc then keeps the freed
-  holes: vo_node's RSS grew ~20-100 MB from 500 to 2000 frames while Python's own heap grew
-  3.6 MB (tracemalloc). vo_node calls it on a timer (docs/RESULTS.md, vo_node).
+  holes, and a long run's RSS grows though Python's own heap does not. vo_node calls it on a
+  timer.
 
 Both are no-ops where there is no glibc."""
 from __future__ import annotations

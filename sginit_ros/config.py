@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sginit_ros.modes import MODE_NAMES
+
 NODE_NAME = "vo_node"
 
 
@@ -42,105 +44,80 @@ class FramesConfig:
 
 @dataclass
 class FrontendConfig:
+    """The engine's settings; docs/CONFIG.md gives each one's meaning and the evidence for its default."""
     image_height: int = 192  # working resolution; inputs are resized, K scaled with them
     image_width: int = 640
     ba_downsample: int = 8  # BA grid = working resolution / ba_downsample
     motion_threshold: float = 2.4  # mean flow (BA-grid px) that makes a new keyframe
     max_keyframe_gap: int = 4  # frames after which a moving camera gets a keyframe anyway
-    min_keyframe_gap: int = 1  # after the warm-up, at most one keyframe per this many frames (1 = no cap). 3 suits
-    # slow platforms (urban, 3 seeds, ATE-dagger medians: sginit 0.202 -> 0.051%, default 0.080 -> 0.052%) and fails
-    # fast motion (fast: sginit 0.304 -> 1.595%, default 0.480 -> 0.878%); docs/RESULTS.md, thirteenth stop
+    min_keyframe_gap: int = 1  # after the warm-up, at most one keyframe per this many frames (1 = no cap)
     warmup_keyframes: int = 8
     window_keyframes: int = 12  # keyframes optimised together; older ones are frozen
-    edge_radius: int = 1  # new keyframes connect to this many previous ones, both directions (DIS is
-    # biased low on the larger flows of longer edges: radius 1 scored best on KITTI and urban)
+    edge_radius: int = 1  # new keyframes connect to this many previous ones, both ways (DIS reads long edges short)
     init_edge_radius: int = 3  # warm-up graph: all pairs |i - j| <= this
     init_iterations: int = 8  # update-operator rounds of the warm-up
     update_iterations: int = 2  # update-operator rounds per new keyframe (each re-runs DIS from the estimate)
     ba_iterations: int = 2  # Gauss-Newton iterations per round
-    huber_px: float = 0.5  # Huber threshold of the BA's flow residuals (BA-grid px; 0 = least squares): DIS
-    # confidence misses consistent-but-wrong matches (least squares: fast seed 1 ATE† 5.5% -> 2.7%, kitti_seq_a 0.14 -> 0.07 m)
+    huber_px: float = 0.5  # Huber threshold of the flow residuals (BA-grid px; 0 = least squares): DIS's confidence
+    # misses consistent-but-wrong matches at large motion
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
-    motion_filter_preset: str = "auto"  # DIS preset deciding keyframes: ultrafast | fast | medium | auto; auto = the
-    # initializer's: medium for sginit (16 drives, ATE-dagger medians against ultrafast: fast 0.675 -> 0.304%, urban
-    # 0.353 -> 0.202%, lowtexture 1.776 -> 0.432%, no failures), ultrafast for the other modes (default with medium:
-    # 2 failures of 16); docs/RESULTS.md, thirteenth stop. vo_node resolves auto to ultrafast unless it replays at
-    # full speed: the filter runs on its tracking thread (sginit, fast 1, 300 frames at 10 Hz: 27 drops of 300 with
-    # ultrafast, 82 with medium)
-    flow_threads: int = 0  # the update operator measures this many edges (or an edge's two directions) at once,
-    # each thread with its own DIS; 0 = auto: 2 in batch runs (kitti_seq_a --global-ba fast: 1.3x the frames/s),
-    # 1 in vo_node, where the tracking thread competes (fast 1 latency 39 -> 31-38 ms); the numbers do not change
-    flow_prewarp: bool = True  # when the update operator recomputes an edge, DIS measures the residual flow against
-    # the image warped by the current estimate's induced flow (a first look runs plain DIS from its start): DIS reads
-    # large flows short even from the true start (urban pair 4 frames apart: median error 0.83 -> 0.27 px);
-    # 16 drives: ATE† medians 2-3x lower, ~10% fewer frames/s (docs/RESULTS.md)
-    fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels
+    motion_filter_preset: str = "auto"  # DIS preset deciding keyframes, or auto (the init mode's; ultrafast in live
+    # vo_node, where the filter runs on the tracking thread)
+    flow_threads: int = 0  # edges (or an edge's two directions) measured at once, one DIS each; 0 = auto (2 in batch
+    # runs, 1 in vo_node, whose tracking thread competes); the numbers do not change
+    flow_prewarp: bool = True  # a recomputed edge's DIS measures the residual against the image warped by the
+    # estimate's flow: DIS reads large flows short even from the true start
+    fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels (outliers weighted hard)
     photo_sigma: float = 12.0  # photometric error scale, grey levels
     flow_recompute_px: float = 0.25  # an edge's flow is recomputed when its induced flow moved this much (BA px)
-    flow_recompute_window: int = 2  # only edges touching the newest this many keyframes are recomputed (0 = all):
-    # older edges keep their flow (16 drives: 1.2-1.5x the frames/s, ATE† within run-to-run noise; docs/RESULTS.md)
-    final_global_ba: bool = False  # `sginit run`: before the trajectory is written, a BA over the last session's
-    # newest global_ba_keyframes, every pair up to global_ba_edge_radius apart, flows measured afresh from the
-    # window's estimate (retired keyframes keep their image for it)
+    flow_recompute_window: int = 2  # only edges touching the newest this many keyframes are recomputed (0 = all)
+    final_global_ba: bool = False  # before the trajectory is written, a BA over a denser graph of the newest
+    # global_ba_keyframes, flows measured afresh (retired keyframes keep their image for it)
     global_ba_keyframes: int = 200  # the dense pose system is 6 x this wide
-    global_ba_edge_radius: int = 2  # denser than the window's graph: a step's length is tied to more than one neighbour
-    global_ba_rounds: int = 3  # rounds of (update operator -> BA); ATE-dagger kept falling over 3 (docs/RESULTS.md)
+    global_ba_edge_radius: int = 2  # denser than the window's graph: a step's length is tied to several neighbours
+    global_ba_rounds: int = 3  # rounds of (update operator -> BA)
     global_ba_iterations: int = 4  # Gauss-Newton iterations per round
     global_ba_reuse_px: float = 0.0  # > 0: round 1 keeps the window's last flow of an edge whose induced flow has
-    # moved less than this since (mean, BA px); later rounds measure all. `sginit run --global-ba fast` sets 0.5
-    keyframe_removal_px: float = 0.0  # > 0: after a window round the third-newest keyframe is removed when its
-    # neighbours are closer than twice this (DROID's distance, BA-grid px; DROID: 4.0); 0 = never
+    # moved less than this since (mean, BA px)
+    keyframe_removal_px: float = 0.0  # > 0: DROID's removal of the third-newest keyframe when its neighbours are
+    # closer than twice this (BA-grid px); 0 = never
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
-    two_view_rotation: bool = True  # with a PoseNet pose: take its rotation from the essential matrix instead
-    # (PoseNet's rotation is not learned on a CPU budget; see docs/RESULTS.md)
-    # The three below act only where DepthNet gave a keyframe its depth (sginit, depth_only, and the
-    # warm-up of sginit_warmup_only); off by default: together they lowered sginit's median on turns seeds
-    # 1-5 to 0.39% of the path (default 1.31%) but failed where DepthNet is wrong (lowtexture, kitti_seq_a).
-    # docs/RESULTS.md, seventh stop.
+    two_view_rotation: bool = True  # with a PoseNet pose: its rotation from the essential matrix instead
+    # The next four act only where DepthNet gave a keyframe its depth; off: they fail where DepthNet is wrong.
     warmup_flow_guess: bool = False  # the motion filter starts from the priors' induced flow in the warm-up too
-    warmup_depth_scale: bool = False  # rescale the warm-up's translations to DepthNet's depth (photometric
-    # step-length search; PoseNet's steps read 2.3x short on `fast`)
-    depth_prior_weight: float = 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's
-    # (0 = off); it ties the map's scale to the priors' and bakes DepthNet's errors in
-    depth_scale_weight: float = 0.0  # beta of the DBA's depth-scale prior (0 = off): per keyframe with DepthNet's
-    # depth, the information-weighted mean of log(map / DepthNet inverse depth) is held at the warm-up's, which
-    # ties the map's scale to the priors' without taking DepthNet's shape. Off: only as good as DepthNet's scale
-    # (16 drives, beta 1, ATE-dagger medians: turns 0.808 -> 0.393%, but kitti_seq_a 0.157 -> 1.062%, lowtexture
-    # 0.432 -> 1.508%; docs/RESULTS.md, fourteenth stop)
-    scale_anchor_gain: float = -1.0  # -1 = auto (the initializer's: 0.05 for sginit, else 0); 0-1: after each
-    # keyframe's BA, rescale the window (a similarity about its oldest camera, which leaves every flow as it is)
-    # by this power of its drift in map/DepthNet inverse depth
-    # (median over the window's keyframes of the information-weighted mean log-ratio) from the ratio of the
-    # first window without warm-up keyframes. DepthNet's scale against truth varies by 3-5% a frame without
-    # drifting, the map's drifts smoothly (urban 1: 15% in 100 frames), so a small gain cancels the drift and
-    # averages DepthNet's noise over many keyframes
+    warmup_depth_scale: bool = False  # rescale the warm-up's translations to DepthNet's depth (photometric search)
+    depth_prior_weight: float = 0.0  # alpha of a DBA residual pulling inverse depth towards DepthNet's (0 = off)
+    depth_scale_weight: float = 0.0  # beta of the DBA's depth-scale prior: each keyframe's scale held at the
+    # warm-up's ratio to DepthNet, not its shape (0 = off)
+    scale_anchor_gain: float = -1.0  # -1 = auto (the init mode's); 0-1: after each window BA, rescale the window by
+    # this power of its scale drift against DepthNet (backend/scale.py)
 
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
 PRIORS_PRECISIONS = ("auto", "fp32", "bf16")  # the priors networks' arithmetic (sginit_ros.priors.api)
 
-# default: DROID's (constant depth, last pose); default_cv: constant velocity; sginit: priors for
-# every keyframe; sginit_warmup_only: priors for the warm-up only (the paper's recipe);
-# depth_only / pose_only: one half of the priors; posenet_only: the PoseNet chain without BA
-INIT_MODES = ("default", "default_cv", "sginit", "sginit_warmup_only", "depth_only", "pose_only", "posenet_only")
+# `sginit run --global-ba PROFILE`: the frontend settings it stands for (full: the configured rounds,
+# every edge measured afresh; fast: one round that keeps the window's flow where the estimate barely moved)
+GLOBAL_BA_PROFILES = {
+    "full": {"frontend.final_global_ba": True},
+    "fast": {"frontend.final_global_ba": True, "frontend.global_ba_rounds": 1, "frontend.global_ba_reuse_px": 0.5},
+}
 
 
 @dataclass
 class InitConfig:
-    mode: str = "default"  # one of INIT_MODES
+    mode: str = "default"  # one of sginit_ros.modes.MODE_NAMES
     priors_path: str = ""  # checkpoint file for the priors (sginit modes)
     priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
-    # (AVX512-BF16 or AMX), else fp32 (2 cores: DepthNet 1.56x, PoseNet 1.65x as fast, bench/priors_speed.py;
-    # sginit +6-13% frames/s, ATE-dagger level; vo_node live on fast at 10 Hz: 33 / 7 drops of 300 -> 0 / 0,
-    # latency median 287 / 156 -> 59 / 64 ms; docs/RESULTS.md, fourteenth stop)
+    # (AVX512-BF16 or AMX), else fp32 (emulated bf16 is slower)
 
 
 @dataclass
 class OutputConfig:
     path_max_length: int = 1024  # poses kept in the published nav_msgs/Path
-    trajectory_dir: str = "trajectories"  # where ~/save_trajectory writes
+    trajectory_dir: str = "trajectories"  # ~/save_trajectory and shutdown: a new TIMESTAMPED folder in it each time
     publish_depth: bool = True
 
 
@@ -148,7 +125,7 @@ class OutputConfig:
 class SginitConfig:
     device: str = "cpu"  # cpu | cuda | cuda:N
     engine_threads: int = 0  # torch CPU threads of the engine; 0 = auto: torch's default for batch runs, 1 in
-    # vo_node, where the executor and other processes share the CPU (2-core bench: 1.8x the frames/s)
+    # vo_node, where the executor and DIS share the cores
     background_mapping: bool = True  # live vo_node: the window optimisation runs on its own thread and each
     # frame's Odometry goes out before it (replay at rate 0 always optimises in line, for determinism)
     replay_bag: str = ""  # non-empty: the node replays this bag instead of subscribing
@@ -199,8 +176,8 @@ class SginitConfig:
         if self.init.priors_precision not in PRIORS_PRECISIONS:
             raise ConfigError(f"init.priors_precision must be one of {', '.join(PRIORS_PRECISIONS)}, "
                               f"got {self.init.priors_precision!r}")
-        if self.init.mode not in INIT_MODES:
-            raise ConfigError(f"init.mode must be one of {', '.join(INIT_MODES)}, got {self.init.mode!r}")
+        if self.init.mode not in MODE_NAMES:
+            raise ConfigError(f"init.mode must be one of {', '.join(MODE_NAMES)}, got {self.init.mode!r}")
         if self.replay_rate < 0:
             raise ConfigError(f"replay_rate must be >= 0, got {self.replay_rate}")
         if len(self.frames.base_from_camera) != 7:

@@ -32,18 +32,6 @@ def _no_progress(_total, _desc):
     yield None
 
 
-def _new_run_dir(parent: Path) -> Path:
-    parent.mkdir(parents=True, exist_ok=True)
-    stem = time.strftime("%Y%m%d-%H%M%S")
-    run = parent / stem
-    k = 1
-    while run.exists():
-        run = parent / f"{stem}-{k}"
-        k += 1
-    run.mkdir()
-    return run
-
-
 def _check_round_trip(folder: KittiOdometry, bag: BagSource) -> dict:
     n = 0
     max_px = 0
@@ -112,11 +100,12 @@ def _write_preview(folder: KittiOdometry, out: Path) -> Path:
 def _run_vo(run: Path, progress_factory, frames: int, mode: str) -> dict:
     from sginit_ros.config import SginitConfig, from_flat
     from sginit_ros.pipeline import run_pipeline
+    from sginit_ros.results import explicit_folder
 
     cfg = from_flat({"init.mode": mode, "init.priors_path": str(DEMO_PRIORS) if mode != "default" else ""},
                     base=SginitConfig())
     with progress_factory(frames, f"vo ({mode})") as step, BagSource(run / "drive_bag") as bag:
-        return run_pipeline(bag, run / f"vo_{mode}", cfg, progress=step)
+        return run_pipeline(bag, explicit_folder(run / f"vo_{mode}"), cfg, progress=step)
 
 
 def _outputs_of(run_dir: Path) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
@@ -170,10 +159,11 @@ def _table(runs: dict) -> str:
     return "\n".join(rows)
 
 
-def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
-    """progress_factory(total, desc) is a context manager yielding a per-frame callback."""
+def run_demo(run: Path, frames: int = 60, progress_factory=None) -> dict:
+    """Everything into the (new, empty) folder `run`. progress_factory(total, desc) is a context
+    manager yielding a per-frame callback."""
     progress_factory = progress_factory or _no_progress
-    run = _new_run_dir(Path(parent))
+    run = Path(run)
     t0 = time.perf_counter()
     kwargs = dict(preset=DEMO_PRESET, frames=frames, seed=DEMO_SEED, size=(192, 640))
     with progress_factory(frames, "render") as step:
@@ -193,7 +183,7 @@ def run_demo(parent: Path, frames: int = 60, progress_factory=None) -> dict:
     table = _table(runs)
     (run / "ate_table.md").write_text(table + "\n")
     from sginit_ros.data.bag_writer import write_results_to_bag
-    from sginit_ros.pipeline import plot_trajectories
+    from sginit_ros.eval.plots import plot_trajectories
 
     outputs = {mode: _outputs_of(run / f"vo_{mode}") for mode in modes}
     result_bags = {mode: write_results_to_bag(run / f"vo_{mode}" / "results_bag", *outputs[mode],

@@ -49,8 +49,11 @@ def test_with_modes_keeps_the_suites_order_and_rejects_unknown_modes():
 def test_bench_cli_takes_modes():
     from sginit_ros.cli import build_parser
 
-    args = build_parser().parse_args(["bench", "--suite", "paper", "--modes", "sginit", "depth_only"])
-    assert args.modes == ["sginit", "depth_only"]
+    args = build_parser().parse_args(["bench", "--suite", "paper", "--modes", "sginit", "depth_only",
+                                      "--seeds", "1000", "1001"])
+    assert args.modes == ["sginit", "depth_only"] and args.seeds == [1000, 1001]
+    assert ablation.with_seeds(ablation.SUITES["paper"], args.seeds).seeds == (1000, 1001)
+    assert ablation.with_seeds(ablation.SUITES["paper"], None) is ablation.SUITES["paper"]
     with pytest.raises(SystemExit):
         build_parser().parse_args(["bench", "--modes", "droid"])
 

@@ -92,19 +92,33 @@ def test_run_on_a_bag_writes_every_output(synth_dir, venv_bin, tmp_path):
     assert (tmp_path / "run" / "trajectory_kitti.txt").read_text().count("\n") == 4  # a pose for every frame
     again = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "run"), "--size", "96x320")
     assert again.returncode == 2 and "--force" in again.stderr
-    refined = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "gba"), "--size", "96x320",
-                   "--global-ba")
-    assert refined.returncode == 0 and "final global BA" in refined.stderr, refined.stderr
+
+
+def test_run_profiles_and_refusals(synth_dir, tmp_path, capsys):
+    """The same command in this process (the console script is the one above)."""
+    from sginit_ros.cli import main
+
+    out, _ = synth_dir
+    args = ["run", "--input", str(out), "--size", "96x320"]
+    assert main([*args, "--out", str(tmp_path / "gba"), "--global-ba"]) == 0
+    assert "final global BA" in capsys.readouterr().err
     assert "final_global_ba: true" in (tmp_path / "gba" / "config.yaml").read_text()
-    fast = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "fast"), "--size", "96x320",
-                "--global-ba", "fast")
-    assert fast.returncode == 0 and "final global BA" in fast.stderr, fast.stderr
+    assert main([*args, "--out", str(tmp_path / "fast"), "--global-ba", "fast"]) == 0
     written = (tmp_path / "fast" / "config.yaml").read_text()
     assert "global_ba_rounds: 1" in written and "global_ba_reuse_px: 0.5" in written
-    wrong = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "gba0"), "--global-ba", "quick")
-    assert wrong.returncode == 2 and "fast" in wrong.stderr
-    sginit = _run(venv_bin, "run", "--input", str(bag), "--out", str(tmp_path / "r2"), "--init", "sginit")
-    assert sginit.returncode == 2 and "priors" in sginit.stderr
+    with pytest.raises(SystemExit) as wrong:
+        main([*args, "--out", str(tmp_path / "gba0"), "--global-ba", "quick"])
+    assert wrong.value.code == 2 and "fast" in capsys.readouterr().err
+    assert main(["run", "--input", str(out), "--out", str(tmp_path / "r2"), "--init", "sginit"]) == 2
+    assert "priors" in capsys.readouterr().err and not (tmp_path / "r2").exists()  # (no folder left behind)
+    # without --out: a new timestamped folder under --results-root, and latest pointing at it
+    capsys.readouterr()
+    assert main([*args, "--results-root", str(tmp_path / "results")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    folder = Path(summary["output"])
+    assert folder.parent == tmp_path / "results" and folder.name.startswith("run-")
+    assert (tmp_path / "results" / "latest").resolve() == folder.resolve()
+    assert (folder / "trajectory_tum.txt").is_file()
 
 
 @pytest.mark.slow

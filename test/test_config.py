@@ -98,3 +98,28 @@ def test_rviz_config_shows_the_topics_vo_node_publishes():
     topics = {d["Topic"]["Value"] for d in rviz["Visualization Manager"]["Displays"] if "Topic" in d}
     assert {"/vo_node/odometry", "/vo_node/path", "/vo_node/keyframe_depth"} <= topics
     assert rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == cfg.SginitConfig().frames.odom_frame
+
+
+def test_docs_config_has_one_row_per_field_with_its_default():
+    """docs/CONFIG.md is the reference of the tree: every field once, with the code's default."""
+    import re
+    from pathlib import Path
+
+    rows = {}
+    for line in (Path(__file__).resolve().parents[1] / "docs" / "CONFIG.md").read_text().splitlines():
+        m = re.match(r"\| `([a-z_.]+)` \| `([^`]*)` \|", line)
+        if m:
+            assert m.group(1) not in rows, f"{m.group(1)} twice"
+            rows[m.group(1)] = m.group(2)
+    fields = cfg.flatten(cfg.SginitConfig())
+    assert sorted(rows) == sorted(fields)
+    for name, value in fields.items():
+        written = rows[name]
+        if isinstance(value, list):
+            assert [float(v) for v in written.strip("[]").split(",")] == value, name
+        elif isinstance(value, bool):
+            assert written == str(value).lower(), name
+        elif isinstance(value, str):
+            assert written == (value or "''"), name
+        else:
+            assert float(written) == value, name

@@ -11,7 +11,7 @@ def test_help(venv_bin, script):
     assert "usage" in out.stdout.lower()
 
 
-@pytest.mark.parametrize("sub", ["synth", "kitti2bag", "run", "eval", "demo", "train", "eval-depth", "zero-shot-sim",
+@pytest.mark.parametrize("sub", ["synth", "to-bag", "run", "eval", "demo", "train", "eval-depth", "zero-shot-sim",
                                  "import-priors", "bench"])
 def test_subcommand_help(venv_bin, sub):
     out = subprocess.run([str(venv_bin / "sginit"), sub, "--help"], capture_output=True, text=True, timeout=60)

@@ -21,6 +21,8 @@ class BagTopics:
     ground_truth: str = "/ground_truth/odom"
     camera_frame: str = "camera_optical_frame"  # REP 103 optical frame of the camera
     world_frame: str = "world"  # parent frame of the ground-truth poses
+    distortion_model: str = "plumb_bob"  # camera_info's, with d: the images' lens distortion (none by default)
+    d: tuple[float, ...] = (0.0,) * 5
 
 
 def storage_plugin(name: str):
@@ -52,7 +54,7 @@ def write_frames_to_bag(source, out: str | Path, storage: str = "mcap", topics: 
         c_gt = writer.add_connection(topics.ground_truth, ODOMETRY, typestore=ts) if gt is not None else None
         for frame in source:
             t = frame.stamp_ns
-            info = camera_info_msg(frame.K, frame.size, t, topics.camera_frame)
+            info = camera_info_msg(frame.K, frame.size, t, topics.camera_frame, topics.distortion_model, topics.d)
             writer.write(c_info, t, ts.serialize_cdr(info, CAMERA_INFO))
             writer.write(c_img, t, ts.serialize_cdr(image_msg(frame.image, t, topics.camera_frame), IMAGE))
             counts[topics.camera_info] += 1

@@ -42,7 +42,7 @@ class Calibration:
         maps = self._maps.get(size)
         if maps is None:
             maps = self._maps[size] = self._remap_tables(size)
-        return cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        return cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def _remap_tables(self, size: tuple[int, int]):
         K = self.K_at(size)

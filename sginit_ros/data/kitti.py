@@ -43,6 +43,11 @@ def _read_projection(calib: Path, row: int) -> np.ndarray:
     return values.reshape(3, 4)
 
 
+def is_kitti_folder(root: Path, sequence: str = "00") -> bool:
+    """The official tree (sequences/XX/) or the flat excerpt layout (image_l/ or image_r/)."""
+    return (root / "sequences" / sequence).is_dir() or any((root / d).is_dir() for d, _ in FLAT_IMAGE_DIRS.values())
+
+
 class KittiOdometry:
     """Frame source over a KITTI folder; ground-truth poses and depth when present."""
 

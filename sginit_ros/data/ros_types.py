@@ -39,12 +39,13 @@ def image_msg(image: np.ndarray, stamp_ns: int, frame_id: str):
     return _t(IMAGE)(header=header(stamp_ns, frame_id), **encode_image_fields(image))
 
 
-def camera_info_msg(K: np.ndarray, size_hw: tuple[int, int], stamp_ns: int, frame_id: str):
+def camera_info_msg(K: np.ndarray, size_hw: tuple[int, int], stamp_ns: int, frame_id: str,
+                    distortion_model: str = "plumb_bob", d=(0.0,) * 5):
     K = np.asarray(K, dtype=np.float64)
     P = np.hstack([K, np.zeros((3, 1))])
     roi = _t("sensor_msgs/msg/RegionOfInterest")(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
     return _t(CAMERA_INFO)(header=header(stamp_ns, frame_id), height=int(size_hw[0]), width=int(size_hw[1]),
-                           distortion_model="plumb_bob", d=np.zeros(5), k=K.ravel().copy(),
+                           distortion_model=distortion_model, d=np.asarray(d, dtype=np.float64), k=K.ravel().copy(),
                            r=np.eye(3).ravel(), p=P.ravel(), binning_x=0, binning_y=0, roi=roi)
 
 

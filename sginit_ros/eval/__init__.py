@@ -1,1 +1,1 @@
-"""Evaluation: trajectory error (evo), depth metrics, photometric checks, plots."""
+"""Trajectory error (evo), depth and pose metrics, photometric checks, plots."""

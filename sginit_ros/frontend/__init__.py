@@ -1,1 +1,2 @@
-"""The VO engine: dense bundle adjustment, update operators, keyframe frontend, facade."""
+"""The frontend: motion filter, keyframe decisions and graph, initializers, two-view poses and
+the VisualOdometry facade."""

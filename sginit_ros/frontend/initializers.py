@@ -7,10 +7,11 @@ for every later keyframe."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
-
 import numpy as np
 import torch
+
+from sginit_ros.geometry.projective import induced_flow
+from sginit_ros.modes import INIT_MODES
 
 # How many recent keyframes tie the priors' scale to the map's.
 SCALE_WINDOW = 6
@@ -25,32 +26,55 @@ class KeyframeInit:
     depth_input: torch.Tensor | None = None  # DepthNet's input when its run was deferred (SGInit.depth_prior)
 
 
-class Initializer(Protocol):
-    def keyframe(self, image, history: list, shape: tuple[int, int], initialized: bool) -> KeyframeInit:
-        """Initial values for a new keyframe. history: the active keyframes, oldest
-        first (each has .G, .disp, .prior_disp and .prior_step)."""
+class Initializer:
+    """Initial values for new keyframes. The frontend asks an initializer only through these
+    members; the defaults are DROID's: no pose of its own, no flow guesses, depth in line."""
+
+    provides_pose = False  # its pose stands (else the frontend may start from a two-view estimate)
+    induces_edge_flow = False  # a new edge's first DIS starts from the flow its pose and depth induce
+    defers_depth = False  # keyframe(defer_depth=True) can leave the depth network for depth_prior()
+
+    @property
+    def mode(self) -> str:
+        """Its name in sginit_ros.modes (the frontend resolves its auto settings by it)."""
+        return "default"
+
+    def reset(self) -> None:
+        """Forget everything (a new recording or camera)."""
+
+    def observe(self, image: np.ndarray) -> None:
+        """Every input frame, before the frontend decides on it."""
+
+    def flow_guess(self, last, history: list, K_ba: torch.Tensor) -> np.ndarray | None:
+        """A BA-grid flow from keyframe `last` to the newest frame, a start for the motion filter."""
+        return None
+
+    def depth_prior(self, x, history: list, shape) -> tuple[torch.Tensor, torch.Tensor]:
+        """The deferred depth of a keyframe (only where defers_depth)."""
+        raise NotImplementedError
+
+    def keyframe(self, image, history: list, shape: tuple[int, int], initialized: bool,
+                 defer_depth: bool = False) -> KeyframeInit:
+        """Initial values for a new keyframe. history: the active keyframes, oldest first
+        (each has .G, .disp, .prior_disp and .prior_step)."""
+        raise NotImplementedError
 
 
-class DefaultInit:
-    name = "default"
-
+class DefaultInit(Initializer):
     def __init__(self, constant_velocity: bool = False):
         self.constant_velocity = constant_velocity
 
     @property
+    def mode(self) -> str:
+        return "default_cv" if self.constant_velocity else "default"
+
+    @property
     def provides_pose(self) -> bool:
-        """Whether its pose stands (else the frontend may replace it with a two-view estimate,
-        which continues the last step just as constant velocity would)."""
+        """A constant-velocity pose stands; otherwise the two-view estimate replaces the last pose
+        (it continues the last step just as constant velocity would)."""
         return self.constant_velocity
 
-    # A new edge's first DIS starts from the chained motion-filter flow, not from the flow a
-    # constant-velocity pose induces (only a PoseNet pose is trusted for that).
-    induces_edge_flow = False
-    # frontend.motion_filter_preset "auto" (medium gave this mode 2 failures on 16 drives)
-    motion_filter_preset = "ultrafast"
-    scale_anchor_gain = 0.0  # frontend.scale_anchor_gain auto: no DepthNet to anchor to
-
-    def keyframe(self, image, history, shape, initialized) -> KeyframeInit:
+    def keyframe(self, image, history, shape, initialized, defer_depth: bool = False) -> KeyframeInit:
         if not history:
             return KeyframeInit(torch.eye(4, dtype=torch.float64), torch.ones(shape, dtype=torch.float64))
         last = history[-1]
@@ -88,7 +112,7 @@ def translation_scale(history: list) -> float:
     return float(np.median(ratios)) if ratios else 1.0
 
 
-class SGInit:
+class SGInit(Initializer):
     """Priors-based initial values. PoseNet runs on every frame (observe) and its
     relative poses are chained since the last keyframe: it is trained on consecutive
     frames and under-reads longer gaps. Both priors are rescaled to the map over the
@@ -100,7 +124,6 @@ class SGInit:
         self.priors = priors
         self.use_depth, self.use_pose, self.warmup_only = use_depth, use_pose, warmup_only
         self.fallback = DefaultInit()
-        self.name = "sginit"
         self.reset()
 
     def reset(self) -> None:
@@ -113,24 +136,12 @@ class SGInit:
         return self.use_pose
 
     @property
-    def is_full_method(self) -> bool:
-        """Both priors for every keyframe (mode sginit), not one of the paper's ablations."""
-        return self.use_depth and self.use_pose and not self.warmup_only
-
-    @property
-    def motion_filter_preset(self) -> str:
-        """frontend.motion_filter_preset "auto": medium for the full SG-Init, whose motion filter
-        starts from the priors' flow (16 drives: fast 0.675 -> 0.304%, urban 0.353 -> 0.202% ATE-dagger
-        medians, docs/RESULTS.md); the ablations keep ultrafast, as measured in their table."""
-        return "medium" if self.is_full_method else "ultrafast"
-
-    @property
-    def scale_anchor_gain(self) -> float:
-        """frontend.scale_anchor_gain auto: 0.05 for the full SG-Init (seeds 1-5, ATE-dagger medians: urban
-        0.256 -> 0.097%, fast 0.276 -> 0.123%, turns 0.668 -> 0.285%, lowtexture 0.790 -> 0.566%; kitti_seq_a,
-        where the synthetic-trained DepthNet meets real images, 0.150 -> 0.188%; gain 0.1 and 0.2 were worse
-        on urban and fast; docs/RESULTS.md); the ablations stay as measured in their table."""
-        return 0.05 if self.is_full_method else 0.0
+    def mode(self) -> str:
+        for m in INIT_MODES.values():
+            if m.needs_priors and m.bundle_adjustment and (m.use_depth, m.use_pose, m.warmup_only) == (
+                    self.use_depth, self.use_pose, self.warmup_only):
+                return m.name
+        raise ValueError("SGInit needs the depth prior, the pose prior or both")
 
     @property
     def induces_edge_flow(self) -> bool:
@@ -138,7 +149,6 @@ class SGInit:
         return self.use_pose
 
     def observe(self, image: np.ndarray) -> None:
-        """Every input frame, before the frontend decides on it."""
         self._image = image
         if not self.use_pose:
             return
@@ -163,8 +173,6 @@ class SGInit:
         the keyframe's depth induce (a start for the motion filter's DIS), or None."""
         if not self.use_pose or self._prev is None:
             return None
-        from sginit_ros.geometry.projective import induced_flow
-
         G_new, _ = self._pose_now(last, history)
         flow = induced_flow(last.G[None], G_new[None], last.disp[None], K_ba)[0]
         return flow.numpy().astype("float32")

@@ -6,10 +6,13 @@ from __future__ import annotations
 import numpy as np
 
 from sginit_ros.data.frame import Frame, resize_frame
-from sginit_ros.frontend.vo import Status, Trajectory, TrackResult
+from sginit_ros.frontend.types import Status, Trajectory, TrackResult
 
 
 class PoseNetOdometry:
+    background_mapping = False  # (nothing to map)
+    has_pending = False
+
     def __init__(self, priors, size: tuple[int, int]):
         self.priors = priors
         self.size = tuple(size)
@@ -35,6 +38,12 @@ class PoseNetOdometry:
 
     def refine_globally(self, log=None):
         """No bundle adjustment here, so nothing to refine (VisualOdometry's final global BA)."""
+        return None
+
+    def map_pending(self) -> bool:
+        return False
+
+    def newest_mapped_keyframe(self):
         return None
 
     def finish(self) -> Trajectory:

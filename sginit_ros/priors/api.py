@@ -3,7 +3,6 @@ chained trajectory from the trained networks, on CPU or CUDA."""
 from __future__ import annotations
 
 import copy
-import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from sginit_ros.config import PRIORS_PRECISIONS
+from sginit_ros.cpu_info import cpu_has_native_bf16
 from sginit_ros.priors.checkpoint import PriorsCheckpoint, load_checkpoint
 from sginit_ros.priors.depth_net import sigmoid_to_inv_depth
 from sginit_ros.priors.pose_net import vector_to_transform
@@ -21,27 +21,6 @@ def resolve_device(name: str) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise PriorsError(f"device {name!r} requested but CUDA is not available in this torch build")
     return torch.device(name)
-
-
-# "0" or "1" overrides the CPU check (the suite runs both ways; a user can force either)
-NATIVE_BF16_ENV = "SGINIT_NATIVE_BF16"
-
-
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU computes bf16 in hardware (AVX512-BF16 or AMX), where oneDNN's bf16
-    convolutions beat fp32; elsewhere bf16 is emulated and slower. SGINIT_NATIVE_BF16=0/1
-    overrides the answer."""
-    forced = os.environ.get(NATIVE_BF16_ENV, "").strip()
-    if forced in ("0", "1"):
-        return forced == "1"
-    if forced:
-        raise PriorsError(f"{NATIVE_BF16_ENV} must be 0 or 1, got {forced!r}")
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-        onednn_bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())  # (a private torch call: guarded)
-    except (OSError, AttributeError, RuntimeError):
-        return False
-    return onednn_bf16 and ("avx512_bf16" in flags or "amx_bf16" in flags)
 
 
 def resolve_precision(name: str, device: torch.device) -> torch.dtype:
@@ -80,8 +59,7 @@ class Priors:
         self.dtype = resolve_precision(precision, self.device)
         self.meta = checkpoint.meta
         # Copies (Module.to converts in place: the caller's checkpoint stays as it is), by default in
-        # channels-last layout: oneDNN's convolutions run faster on it (bench/priors_speed.py, bf16, 96x320
-        # on 2 cores: DepthNet 21.4 -> 17.9 ms, PoseNet 13.0 -> 11.0 ms; docs/RESULTS.md, seventeenth stop)
+        # channels-last layout: oneDNN's convolutions run faster on it (bench/priors_speed.py)
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.depth_net, self.pose_net = (
             copy.deepcopy(net).to(self.device, self.dtype, memory_format=self.memory_format).eval()

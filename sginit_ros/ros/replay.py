@@ -14,19 +14,6 @@ from sginit_ros.data.frame import DataError
 from sginit_ros.ros.worker import FrameItem
 
 
-def open_replay_source(cfg, log):
-    from sginit_ros.data.bag import BagSource
-
-    try:
-        return BagSource(cfg.replay_bag, image_topic=cfg.input.image_topic)
-    except DataError as exc:
-        if "topic" not in str(exc):
-            raise
-        source = BagSource(cfg.replay_bag)  # the bag's only image topic, if it has just one
-        log(f"{cfg.input.image_topic} is not in {cfg.replay_bag}; replaying its image topic {source.image_topic}")
-        return source
-
-
 class BagReplay:
     def __init__(self, source, worker, rate: float, frame_id: str, publish_clock, log, stop_event: threading.Event):
         self.source = source

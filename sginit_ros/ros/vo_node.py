@@ -10,7 +10,6 @@ import signal
 import sys
 import threading
 import time
-from datetime import datetime
 from pathlib import Path
 
 from sginit_ros.config import ConfigError, SginitConfig, flatten
@@ -53,18 +52,14 @@ def usage() -> str:
     return USAGE.format(params=rows)
 
 
-def save_trajectory_files(trajectory, folder: str | Path) -> list[str]:
-    """Timestamped TUM and KITTI files; never overwrites an existing file."""
+def save_trajectory_files(trajectory, root: str | Path) -> list[str]:
+    """TUM and KITTI files in a new timestamped folder under root (results.py's rule: root/latest
+    points at it); never overwrites anything."""
     from sginit_ros.data.trajectory_io import write_trajectory
+    from sginit_ros.results import new_results_folder
 
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    base = f"sginit_{datetime.now():%Y%m%d-%H%M%S}"
-    n = 0
-    while any((folder / f"{base}{'_%d' % n if n else ''}_{k}.txt").exists() for k in ("tum", "kitti")):
-        n += 1
-    stem = f"{base}{'_%d' % n if n else ''}"
-    tum, kitti = folder / f"{stem}_tum.txt", folder / f"{stem}_kitti.txt"
+    folder = new_results_folder(root, "trajectory")
+    tum, kitti = folder / "trajectory_tum.txt", folder / "trajectory_kitti.txt"
     write_trajectory(tum, kitti, trajectory.stamps_ns, trajectory.T_world_cam)
     return [str(tum), str(kitti)]
 
@@ -87,15 +82,12 @@ async def _worker_result(future, timeout: float):
     return future.result()
 
 
-def resolve_node_frontend(cfg: SginitConfig) -> None:
-    """The node's values for the frontend's auto settings (batch runs resolve them otherwise)."""
-    # DIS on one thread: the tracking thread must not wait behind the mapper's flow threads
-    cfg.frontend.flow_threads = cfg.frontend.flow_threads or 1
-    # The motion filter runs on the tracking thread: ultrafast when frames arrive in real time. Medium
-    # (the batch runs' auto for sginit) took sginit on fast 1 from 27 to 82 drops of 300 at 10 Hz. A
-    # full-speed replay keeps the batch choice, so it reproduces `sginit run`.
-    if cfg.frontend.motion_filter_preset == "auto" and not (cfg.replay_bag and cfg.replay_rate == 0):
-        cfg.frontend.motion_filter_preset = "ultrafast"
+def node_runtime(cfg: SginitConfig) -> str:
+    """How the node runs (modes.resolve_auto's runtimes): a replay at full speed processes every
+    frame in line, as `sginit run` does; live input and a paced replay run as a live camera."""
+    from sginit_ros.modes import NODE_LIVE, NODE_REPLAY
+
+    return NODE_REPLAY if cfg.replay_bag and cfg.replay_rate == 0 else NODE_LIVE
 
 
 def _make_node_class():
@@ -106,7 +98,8 @@ def _make_node_class():
     from std_srvs.srv import Trigger
 
     from sginit_ros.allocator import release_free_memory
-    from sginit_ros.pipeline import build_vo, set_engine_threads
+    from sginit_ros.engine import build_vo, load_priors, set_engine_threads
+    from sginit_ros.modes import NODE_LIVE, init_mode, resolve_auto
     from sginit_ros.ros.inputs import InputGate
     from sginit_ros.ros.outputs import OutputPublisher
     from sginit_ros.ros.params import declare_config
@@ -115,27 +108,30 @@ def _make_node_class():
     class VoNode(Node):
         def __init__(self, **kwargs):
             super().__init__("vo_node", **kwargs)
-            self.cfg: SginitConfig = declare_config(self)
-            set_engine_threads(self.cfg, auto=1)
-            configured_preset = self.cfg.frontend.motion_filter_preset
-            resolve_node_frontend(self.cfg)
+            declared: SginitConfig = declare_config(self)
+            live = node_runtime(declared) == NODE_LIVE
+            self.cfg = cfg = resolve_auto(declared, node_runtime(declared))
+            set_engine_threads(cfg)
             import torch
 
-            self.get_logger().info(f"engine: init {self.cfg.init.mode}, {torch.get_num_threads()} torch thread(s), "
-                                   f"{self.cfg.frontend.flow_threads} DIS thread(s), on {self.cfg.device}")
-            if self.cfg.background_mapping:
+            fe = cfg.frontend
+            self.get_logger().info(f"engine: init {cfg.init.mode}, {torch.get_num_threads()} torch thread(s), "
+                                   f"{fe.flow_threads} DIS thread(s), on {cfg.device}")
+            if init_mode(cfg.init.mode).bundle_adjustment:
+                self.get_logger().info(f"engine: motion filter DIS {fe.motion_filter_preset} (frontend."
+                                       f"motion_filter_preset {declared.frontend.motion_filter_preset}), scale anchor "
+                                       f"gain {fe.scale_anchor_gain:g}")
+            if cfg.background_mapping:
                 # The tracking thread re-takes the GIL after every torch / OpenCV call; with the
                 # mapper busy in Python it waited up to the 5 ms switch interval each time.
                 sys.setswitchinterval(0.001)
-            from sginit_ros.pipeline import PRIOR_MODES, load_priors
+            self.priors = load_priors(cfg)  # once, not per reset (None without priors)
+            background = cfg.background_mapping and live
 
-            needs_priors = self.cfg.init.mode in PRIOR_MODES or self.cfg.init.mode == "posenet_only"
-            self.priors = load_priors(self.cfg) if needs_priors else None  # loaded once, not per reset
-            probe = build_vo(self.cfg, self.priors)  # fail now, with the config error, not in the worker
-            if hasattr(probe, "motion_filter_preset"):  # (posenet_only has no motion filter)
-                self.get_logger().info(f"engine: motion filter DIS {probe.motion_filter_preset} "
-                                       f"(frontend.motion_filter_preset {configured_preset}), scale anchor gain "
-                                       f"{probe.scale_anchor_gain:g}")
+            def make_vo():  # bounded memory live: a retired keyframe keeps its pose only
+                return build_vo(cfg, self.priors, background_mapping=background, keep_retired_depth=False)
+
+            make_vo()  # fail now, with the config error, not in the worker
             self.done = threading.Event()  # set when a replay has ended
             self.gate = InputGate(self.cfg.frames.camera_frame, self.get_logger().warning)
             self._latency_ms: list[float] = []
@@ -147,11 +143,9 @@ def _make_node_class():
 
                 self.recorder = OutputBag(self.cfg.record_out)
             replay = bool(self.cfg.replay_bag)
-            live = not (replay and self.cfg.replay_rate == 0)
-            background = self.cfg.background_mapping and live
             self.outputs = OutputPublisher(self, self.cfg, self.recorder, map_in_background=background)
-            self.worker = VoWorker(lambda: build_vo(self.cfg, self.priors), self._on_output, self.get_logger().warning,
-                                   live=live, queue_size=self.cfg.input.queue_size, background_mapping=background,
+            self.worker = VoWorker(make_vo, self._on_output, self.get_logger().warning, live=live,
+                                   queue_size=self.cfg.input.queue_size, background_mapping=background,
                                    on_mapped=self.outputs.publish_map, max_stamp_jump_s=self.cfg.input.max_stamp_jump_s)
             self.live = live
             # (coroutines: while they wait for the worker, the executor goes on taking images)
@@ -178,9 +172,10 @@ def _make_node_class():
 
             from sginit_ros.ros.inputs import DEFAULT_CAMERA_FRAME
             from sginit_ros.ros.outputs import stamp_msg
-            from sginit_ros.ros.replay import BagReplay, open_replay_source
+            from sginit_ros.data.sources import open_bag_for_replay
+            from sginit_ros.ros.replay import BagReplay
 
-            source = open_replay_source(self.cfg, self.get_logger().info)
+            source = open_bag_for_replay(self.cfg.replay_bag, self.cfg.input.image_topic, self.get_logger().info)
             clock_pub = self.create_publisher(Clock, "/clock", 10)
 
             def publish_clock(ns):
@@ -280,7 +275,7 @@ def _make_node_class():
             files = []
             try:
                 vo = self.worker.vo
-                if getattr(vo, "background_mapping", False) and vo.map_pending():  # (set by the worker)
+                if vo.background_mapping and vo.map_pending():
                     self.outputs.publish_map(vo)  # the last keyframes' Path and depth
                 files = self._write_trajectory(vo.finish())
                 if files:

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from sginit_ros.data.frame import Frame
-from sginit_ros.frontend.vo import TrackResult
+from sginit_ros.frontend.types import TrackResult
 from sginit_ros.ros.inputs import STAMP_REJECTIONS, RateLimitedWarnings, StampScreen
 
 
@@ -154,12 +154,7 @@ class VoWorker:
 
     # ------------------------------------------------------------ worker side
     def _new_vo(self):
-        vo = self._make_vo()
-        if hasattr(vo, "keep_retired_depth"):  # a live run never writes keyframes.npz: bounded memory
-            vo.keep_retired_depth = False
-        if self.background_mapping and hasattr(vo, "map_pending"):  # (PoseNet-only odometry has no map)
-            vo.background_mapping = True
-        return vo
+        return self._make_vo()  # (built with the worker's background_mapping: the mapper thread runs it)
 
     def _reset(self, reason: str) -> None:
         self._warn(f"resetting the tracker: {reason}")
@@ -227,7 +222,7 @@ class VoWorker:
         self._last_stamp, self._last_K, self._last_size = frame.stamp_ns, frame.K, frame.size
         self.stats["processed"] += 1
         latency = (time.monotonic_ns() - item.received_ns) / 1e6
-        if self._mapper is not None and getattr(self.vo, "has_pending", False):
+        if self._mapper is not None and self.vo.has_pending:
             with self._cond:
                 self._map_wanted = True
                 self._cond.notify_all()

@@ -6,6 +6,7 @@ import pytest
 
 from sginit_ros.data.calibration import DISTORTION_MODELS, parse_calibration
 from sginit_ros.data.frame import DataError
+from sginit_ros.data.synth.distortion import undistorted_pixels
 from sginit_ros.data.synthetic import SyntheticSource
 
 K = [200.0, 0.0, 160.0, 0.0, 200.0, 48.0, 0.0, 0.0, 1.0]
@@ -15,15 +16,7 @@ PLUMB_BOB = [-0.25, 0.08, 0.001, -0.001, 0.0]  # KITTI-like barrel distortion
 def distort(image: np.ndarray, K: np.ndarray, model: str, D) -> np.ndarray:
     """What a camera with this distortion sees of a pinhole image with the same K: each
     distorted pixel samples the pinhole image where its undistorted ray lands."""
-    h, w = image.shape[:2]
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    pts = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
-    D = np.asarray(D, dtype=np.float64)
-    if model == "equidistant":
-        und = cv2.fisheye.undistortPoints(pts, K, D, P=K)
-    else:
-        und = cv2.undistortPoints(pts, K, D, None, None, K, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9))
-    xy = und.reshape(h, w, 2).astype(np.float32)
+    xy = undistorted_pixels(K, model, D, image.shape[:2]).astype(np.float32)
     return cv2.remap(image, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 

@@ -3,11 +3,13 @@ import numpy as np
 import pytest
 import torch
 
-from sginit_ros.config import INIT_MODES, SginitConfig, from_flat
+from sginit_ros.backend.dba import ScalePrior, log_depth_information
+from sginit_ros.backend.scale import observed_prior_scale
+from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.data.frame import DataError, resize_frame
 from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.frontend.dba import ScalePrior, log_depth_information
-from sginit_ros.pipeline import PRIOR_MODES, build_vo
+from sginit_ros.engine import build_vo
+from sginit_ros.modes import INIT_MODES as MODE_TABLE
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
 
@@ -25,14 +27,16 @@ def _cfg(mode, path=""):
 
 
 def test_prior_modes_need_a_checkpoint_and_unknown_modes_are_rejected():
-    assert set(PRIOR_MODES) <= set(INIT_MODES)
     with pytest.raises(DataError, match="needs a priors checkpoint"):
         build_vo(_cfg("sginit"))
     with pytest.raises(Exception, match="init.mode"):
         _cfg("magic")
 
 
-@pytest.mark.parametrize("mode", sorted(PRIOR_MODES))
+PRIOR_MODES = sorted(m.name for m in MODE_TABLE.values() if m.needs_priors and m.bundle_adjustment)
+
+
+@pytest.mark.parametrize("mode", PRIOR_MODES)
 def test_keyframes_start_from_the_priors(mode, priors):
     src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
     # the pure priors: no two-view rotation in place of PoseNet's (tested below)
@@ -41,14 +45,14 @@ def test_keyframes_start_from_the_priors(mode, priors):
     # the engine hands the priors the colour frame at its working size
     colour = [resize_frame(f, vo.size).image for f in src]
     expected = priors.inv_depth(colour[0], size=vo.grid_hw)[0, 0].double().numpy()
-    if PRIOR_MODES[mode]["use_depth"]:
+    if MODE_TABLE[mode].use_depth:
         assert np.allclose(vo.keyframes[0].disp.numpy(), expected, atol=1e-6)
     else:
         assert np.allclose(vo.keyframes[0].disp.numpy(), 1.0)
     for f in list(src)[1:]:
         r = vo.track(f)
         assert np.isfinite(r.T_world_cam).all()
-        if len(vo.keyframes) == 2 and r.is_keyframe and PRIOR_MODES[mode]["use_pose"]:
+        if len(vo.keyframes) == 2 and r.is_keyframe and MODE_TABLE[mode].use_pose:
             # before the warm-up optimisation: the second keyframe sits where PoseNet's
             # frame-to-frame motion, chained since the first keyframe, puts it
             k0, k1 = vo.keyframes[0], vo.keyframes[1]
@@ -128,20 +132,20 @@ def test_depth_prior_residual_pulls_keyframe_depth_towards_depthnet(priors):
 def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monkeypatch):
     """Off before the warm-up has set the map's scale against DepthNet's; after it, every window
     BA pulls each keyframe's information-weighted log(map / DepthNet) toward that ratio."""
-    import sginit_ros.frontend.vo as vo_module
+    import sginit_ros.backend.ba_round as rounds_module
 
     src = list(SyntheticSource("urban", frames=24, seed=7, size=(96, 320)))
 
     def window_ratios(weight):
         calls = []
-        real = vo_module.dense_ba
+        real = rounds_module.dense_ba
 
         def spy(G, disp, K, ii, jj, targets, weights, fixed, params, prior=None, scale_prior=None):
             out = real(G, disp, K, ii, jj, targets, weights, fixed, params, prior, scale_prior)
             calls.append((scale_prior, G, disp, out, K, ii, jj, weights))
             return out
 
-        monkeypatch.setattr(vo_module, "dense_ba", spy)
+        monkeypatch.setattr(rounds_module, "dense_ba", spy)  # (the window's rounds, not the motion filter's)
         vo = build_vo(from_flat({"frontend.depth_scale_weight": weight}, base=_cfg("sginit")), priors)
         for f in src:
             vo.track(f)
@@ -149,9 +153,9 @@ def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monk
         return vo, calls
 
     vo, calls = window_ratios(0.0)
-    assert vo._warmup_prior_scale is None and all(c[0] is None for c in calls)
+    assert vo.scale.warmup_prior_scale is None and all(c[0] is None for c in calls)
     vo, calls = window_ratios(1e3)
-    ref = vo._warmup_prior_scale
+    ref = vo.scale.warmup_prior_scale
     assert ref is not None and 0 < ref < float("inf")
     assert calls[0][0] is None  # the warm-up
     held = [c for c in calls if c[0] is not None]
@@ -170,28 +174,31 @@ def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monk
 
 
 @pytest.mark.parametrize("gain", [0.0, 0.5])
-def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, gain):
+def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, gain, monkeypatch):
     """The first window without warm-up keyframes sets the map/DepthNet ratio to hold; after each
     later window BA the map is rescaled (a similarity: no flow changes) so that its ratio moves
     `gain` of the way back to it. Off at gain 0."""
     src = list(SyntheticSource("urban", frames=30, seed=7, size=(96, 320)))
     vo = build_vo(from_flat({"frontend.scale_anchor_gain": gain}, base=_cfg("sginit")), priors)
     rounds, logs, setters = [], [], []
-    real_round, real_optimize = vo._round, vo._optimize
+    import sginit_ros.backend.mapper as mapper_module
 
-    def spy_round(G, disp, ii, jj, *args, **kwargs):
-        out = real_round(G, disp, ii, jj, *args, **kwargs)
+    real_round, real_optimize = mapper_module.ba_round, vo.mapper.optimize
+
+    def spy_round(G, disp, K, ii, jj, *args, **kwargs):
+        out = real_round(G, disp, K, ii, jj, *args, **kwargs)
         rounds.append((out[0], out[1], out[2], ii, jj))
         return out
 
     def spy_optimize(job):
-        G, disp, share = real_optimize(job)
+        result = real_optimize(job)
+        G, disp = result.G, result.disp
         if job.warmup:
-            return G, disp, share
+            return result
         assert (job.depthnet is None) == (gain == 0)
         G_ba, disp_ba, tw, ii, jj = rounds[-1]
         if job.sets_anchor:
-            assert job.ids[0] > vo._warmup_last_id  # no warm-up keyframe left in the window
+            assert job.ids[0] > vo.scale.warmup_last_id  # no warm-up keyframe left in the window
             setters.append(job.prior_scale)
         if job.scale_target is None:  # nothing to hold yet: the BA's result as it is
             assert torch.equal(G, G_ba) and torch.equal(disp, disp_ba)
@@ -202,20 +209,22 @@ def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, ga
             term = ScalePrior.build(job.depthnet, log_depth_information(G_ba, disp_ba, vo.K_ba, ii, jj, tw), 1.0)
             has = term.u.sum(1) > 0
             before, after = (float(torch.exp(term.mean_log_ratio(d)[has].median())) for d in (disp_ba, disp))
-            assert before == pytest.approx(vo._observed_prior_scale(job.depthnet, G_ba, disp_ba, tw, ii, jj), rel=1e-12)
+            assert before == pytest.approx(observed_prior_scale(job.depthnet, G_ba, disp_ba, tw, ii, jj, vo.K_ba),
+                                           rel=1e-12)
             logs.append((np.log(before / job.scale_target), np.log(after / job.scale_target)))
             # (the oldest camera, the centre of the similarity, stays where the BA put it)
             assert torch.allclose(G[0], G_ba[0], atol=1e-12)
-        return G, disp, share
+        return result
 
-    vo._round, vo._optimize = spy_round, spy_optimize
+    monkeypatch.setattr(mapper_module, "ba_round", spy_round)
+    vo.mapper.optimize = spy_optimize
     for f in src:
         vo.track(f)
     assert vo.initialized
     if gain == 0:
-        assert vo._anchor_scale is None and not logs and not setters
+        assert vo.scale.anchor_scale is None and not logs and not setters
         return
-    assert len(setters) == 1 and vo._anchor_scale == setters[0]
+    assert len(setters) == 1 and vo.scale.anchor_scale == setters[0]
     assert len(logs) >= 2
     before, after = np.array(logs).T
     assert np.abs(before).max() > 1e-3  # the BA did move the window's scale
@@ -286,7 +295,7 @@ def test_two_view_rotation_keeps_posenet_translation_and_replaces_its_rotation(p
                                                     ("depth_only", 0.3, 0.3), ("sginit", 0.0, 0.0)])
 def test_auto_scale_anchor_is_on_for_sginit_only(priors, mode, configured, gain):
     cfg = from_flat({"frontend.scale_anchor_gain": configured}, base=_cfg(mode))
-    assert build_vo(cfg, priors if mode != "default" else None).scale_anchor_gain == gain
+    assert build_vo(cfg, priors if mode != "default" else None).cfg.scale_anchor_gain == gain
 
 
 @pytest.mark.parametrize("mode, uses_chain", [("default_cv", True), ("sginit", False)])
@@ -296,8 +305,8 @@ def test_new_edges_start_from_the_chained_flow_unless_posenet_gave_the_pose(prio
     src = SyntheticSource("urban", frames=10, seed=7, size=(96, 320))
     vo = build_vo(_cfg(mode), priors if mode == "sginit" else None)
     asked = []
-    chain = vo._chain_flow
-    vo._chain_flow = lambda i, j: asked.append((i, j)) or chain(i, j)
+    chain = vo.graph.chain_flow
+    vo.graph.chain_flow = lambda i, j: asked.append((i, j)) or chain(i, j)
     for f in src:
         vo.track(f)
     assert vo.initialized
@@ -307,15 +316,14 @@ def test_new_edges_start_from_the_chained_flow_unless_posenet_gave_the_pose(prio
 def test_background_mapping_runs_depthnet_on_the_mapper_not_in_track(priors, monkeypatch):
     """DepthNet (the slow prior) waits for map_pending(); the keyframe then starts from it as in line."""
     src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
-    vo = build_vo(_cfg("sginit"), priors)
-    vo.background_mapping = True
+    vo = build_vo(_cfg("sginit"), priors, background_mapping=True)
     calls = []
     original = priors.inv_depth
     monkeypatch.setattr(priors, "inv_depth", lambda *a, **k: calls.append(1) or original(*a, **k))
     for f in src:
         vo.track(f)
     assert not calls and vo.has_pending
-    waiting = [vo.keyframes[k] for k in vo._pending]
+    waiting = [vo.keyframes[k] for k in vo.graph.pending]
     assert all(k.depth_input is not None and k.prior_disp is None for k in waiting)
     first = resize_frame(src[0], vo.size).image
     assert vo.map_pending() and len(calls) == len(waiting)
@@ -329,7 +337,7 @@ def test_background_mapping_runs_depthnet_on_the_mapper_not_in_track(priors, mon
                                           ("pose_only", "ultrafast")])
 def test_auto_motion_filter_preset_is_medium_for_sginit_only(priors, mode, preset):
     vo = build_vo(_cfg(mode), None if mode.startswith("default") else priors)
-    assert vo.motion_filter_preset == preset
+    assert vo.cfg.motion_filter_preset == vo.motion.preset == preset
     cfg = _cfg(mode)
     cfg.frontend.motion_filter_preset = "fast"  # an explicit preset wins
-    assert build_vo(cfg, None if mode.startswith("default") else priors).motion_filter_preset == "fast"
+    assert build_vo(cfg, None if mode.startswith("default") else priors).motion.preset == "fast"

@@ -11,7 +11,9 @@ from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
-from sginit_ros.frontend.vo import Status, VisualOdometry, _path_length, _scaled_about_first
+from sginit_ros.backend.scale import path_length, scaled_about_first
+from sginit_ros.frontend.types import Status
+from sginit_ros.frontend.vo import VisualOdometry
 from sginit_ros.geometry.lie import se3_exp
 from sginit_ros.geometry.projective import induced_flow
 
@@ -23,9 +25,15 @@ def urban():
     return SyntheticSource("urban", frames=40, seed=101, size=(96, 320))
 
 
-def test_short_urban_run_within_bound(urban):
+@pytest.fixture(scope="module")
+def plain_run(urban):
+    """The default engine over the whole drive, once for the tests that only read it."""
     vo = VisualOdometry(SMALL)
-    results = [vo.track(f) for f in urban]
+    return vo, [vo.track(f) for f in urban]
+
+
+def test_short_urban_run_within_bound(urban, plain_run):
+    vo, results = plain_run
     assert len(results) == len(urban) and results[-1].status == Status.TRACKING
     traj = vo.finish()
     assert traj.T_world_cam.shape == (len(urban), 4, 4) and np.isfinite(traj.T_world_cam).all()
@@ -114,7 +122,7 @@ def test_chained_flow_is_never_a_keyframes_stored_array(urban):
     a, b = vo.active[-2:]
     stored = vo.keyframes[b].flow_from_prev
     kept = stored.copy()
-    chain = vo._chain_flow(a, b)
+    chain = vo.graph.chain_flow(a, b)
     assert np.array_equal(chain, kept)
     chain += 5.0
     assert np.array_equal(stored, kept)
@@ -127,7 +135,7 @@ def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge_and_the_scale(urban
         vo.track(f)
     ids = sorted(vo.keyframes)
     first = vo.keyframes[ids[0]].G.clone()
-    length = _path_length(torch.stack([vo.keyframes[k].G for k in ids]))
+    length = path_length(torch.stack([vo.keyframes[k].G for k in ids]))
     before = vo.finish().T_world_cam
     told = []
     report = vo.refine_globally(log=told.append)
@@ -137,7 +145,7 @@ def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge_and_the_scale(urban
     after = vo.finish().T_world_cam
     assert np.isfinite(after).all() and not np.allclose(after, before)
     assert torch.equal(vo.keyframes[ids[0]].G, first)  # the gauge
-    assert _path_length(torch.stack([vo.keyframes[k].G for k in ids])) == pytest.approx(length, rel=1e-9)
+    assert path_length(torch.stack([vo.keyframes[k].G for k in ids])) == pytest.approx(length, rel=1e-9)
     gt = urban.gt_poses
     assert trajectory_errors(gt, after)["ate_sim3"] < 1.2 * trajectory_errors(gt, before)["ate_sim3"]
 
@@ -147,19 +155,22 @@ def test_scaling_the_map_about_the_first_camera_keeps_every_flow():
                      ([0.1, -0.2, 0.3, 0.05, 0.1, -0.02], [0.5, 0.1, -0.4, -0.03, 0.2, 0.1], [0.9, 0.3, 0.2, 0.1, -0.1, 0.3])])
     disp = torch.rand(3, 6, 8, dtype=torch.float64) + 0.2
     K = torch.tensor([5.0, 5.0, 4.0, 3.0], dtype=torch.float64)
-    G2, disp2 = _scaled_about_first(G, disp, 2.5)
+    G2, disp2 = scaled_about_first(G, disp, 2.5)
     assert torch.allclose(G2[0], G[0]) and torch.allclose(G2[:, :3, :3], G[:, :3, :3])
-    assert _path_length(G2) == pytest.approx(2.5 * _path_length(G))
+    assert path_length(G2) == pytest.approx(2.5 * path_length(G))
     for i, j in ((0, 1), (1, 2), (2, 0)):
         assert torch.allclose(induced_flow(G[i:i + 1], G[j:j + 1], disp[i:i + 1], K),
                               induced_flow(G2[i:i + 1], G2[j:j + 1], disp2[i:i + 1], K), atol=1e-9)
 
 
-def test_retired_keyframes_keep_their_image_only_within_the_global_ba_reach(urban):
+def test_retired_keyframes_keep_their_image_only_within_the_global_ba_reach(urban, plain_run):
     def retired_with_image(cfg, keep_depth=True):
-        vo = VisualOdometry(cfg, keep_retired_depth=keep_depth)
-        for f in urban:
-            vo.track(f)
+        if cfg == SMALL and keep_depth:
+            vo = plain_run[0]
+        else:
+            vo = VisualOdometry(cfg, keep_retired_depth=keep_depth)
+            for f in urban:
+                vo.track(f)
         retired = sorted(k for k in vo.keyframes if k not in vo.active)
         assert len(retired) >= 3
         return [k for k in retired if vo.keyframes[k].image is not None], retired, vo
@@ -220,53 +231,48 @@ def test_keyframes_added_during_a_mapping_run_follow_the_optimised_window(urban)
     vo.map_pending()
     while not vo.has_pending:
         vo.track(next(frames))
-    job = vo._plan_mapping()  # the mapper's snapshot ...
+    job = vo.mapper.plan(vo.K_ba)  # the mapper's snapshot ...
     while len(vo.active) == len(job.ids):  # ... then the frontend adds a keyframe
         vo.track(next(frames))
     late = vo.keyframes[vo.active[-1]]
     newest = vo.keyframes[job.ids[-1]]
     relative = late.G @ torch.linalg.inv(newest.G)
     G_before = newest.G.clone()
-    vo._apply_mapping(job, *vo._optimize(job))
+    vo.mapper.apply(job, vo.mapper.optimize(job))
     assert not torch.allclose(newest.G, G_before)  # the window moved ...
     assert torch.allclose(late.G @ torch.linalg.inv(newest.G), relative, atol=1e-9)  # ... and took it along
     assert vo.has_pending  # the late keyframe waits for the next run
 
 
-def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban):
+def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban, plain_run):
     cfg = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, keyframe_removal_px=2.0)
     vo = VisualOdometry(cfg)  # (removes 4 of 15 keyframes on this drive)
     results = [vo.track(f) for f in urban]
-    assert vo.removed_keyframes > 0
-    assert all(i in vo.keyframes and j in vo.keyframes for i, j in vo.edges)
-    assert all(r.keyframe_id in vo.keyframes for r in vo.records)
-    assert all(any(k in e for e in vo.edges) for k in vo.active)  # the graph stays connected
+    graph = vo.graph
+    assert graph.removed_keyframes > 0
+    assert all(i in vo.keyframes and j in vo.keyframes for i, j in graph.edges)
+    assert all(int(k) in vo.keyframes for k in graph.frames.view("keyframe_id"))
+    assert all(any(k in e for e in graph.edges) for k in vo.active)  # the graph stays connected
     traj = vo.finish()
     kf_frames = {r.index for r in results if r.is_keyframe}
     assert traj.T_world_cam.shape == (len(urban), 4, 4) and np.isfinite(traj.T_world_cam).all()
-    assert traj.is_keyframe.sum() == len(kf_frames) - vo.removed_keyframes
+    assert traj.is_keyframe.sum() == len(kf_frames) - graph.removed_keyframes
     err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
     assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
-    plain = VisualOdometry(SMALL)
-    for f in urban:
-        plain.track(f)
-    assert plain.removed_keyframes == 0
+    assert plain_run[0].graph.removed_keyframes == 0
 
 
-def _keyframe_gaps_after_warmup(cfg, drive):
-    vo = VisualOdometry(cfg)
-    frames = []
-    for f in drive:
-        r = vo.track(f)
-        if r.is_keyframe and vo.initialized:
-            frames.append(r.index)
-    return vo, np.diff(frames[1:])  # (the first is the warm-up's last keyframe)
+def _keyframe_gaps_after_warmup(results):
+    """Frame gaps between the keyframes made once the map was initialised."""
+    frames = [r.index for r in results if r.is_keyframe and r.status == Status.TRACKING]
+    return np.diff(frames[1:])  # (the first is the warm-up's last keyframe)
 
 
-def test_min_keyframe_gap_caps_the_keyframe_rate_after_the_warmup(urban):
-    _, plain = _keyframe_gaps_after_warmup(SMALL, urban)
+def test_min_keyframe_gap_caps_the_keyframe_rate_after_the_warmup(urban, plain_run):
+    plain = _keyframe_gaps_after_warmup(plain_run[1])
     assert plain.min() < 3  # (this drive asks for keyframes closer than that)
-    vo, capped = _keyframe_gaps_after_warmup(replace(SMALL, min_keyframe_gap=3), urban)
+    vo = VisualOdometry(replace(SMALL, min_keyframe_gap=3))
+    capped = _keyframe_gaps_after_warmup([vo.track(f) for f in urban])
     assert len(capped) >= 3 and capped.min() >= 3
     traj = vo.finish()
     assert np.isfinite(traj.T_world_cam).all()
@@ -279,10 +285,11 @@ def test_a_mapping_run_planned_before_a_reset_is_dropped(urban):
     frames = iter(urban)
     while not vo.has_pending:
         vo.track(next(frames))
-    job = vo._plan_mapping()
-    result = vo._optimize(job)
+    mapper = vo.mapper  # (a mapper thread's, planned before the reset)
+    job = mapper.plan(vo.K_ba)
+    result = mapper.optimize(job)
     vo.reset()
-    vo._apply_mapping(job, *result)  # (what a mapper thread would do after the reset)
+    assert mapper.apply(job, result) == "stale"
     assert not vo.keyframes and not vo.initialized and not vo.has_pending
 
 
@@ -318,8 +325,8 @@ def _warmup_with_true_depth(src, step_scale: float):
 def test_warmup_steps_take_the_depth_priors_scale(urban):
     # PoseNet's steps read short at speed: against the true depth, the warm-up's halved steps come back
     vo, kfs, truth = _warmup_with_true_depth(urban, 0.5)
-    factor = vo._warmup_poses_to_depth_scale()
-    assert factor == vo.warmup_scale_factor and 1.8 < factor < 2.2
+    factor = vo.scale.warmup_poses_to_depth_scale(kfs, vo.K_ba, vo.s)
+    assert 1.8 < factor < 2.2
     for a, b, Ga, Gb in zip(kfs[:-1], kfs[1:], truth[:-1], truth[1:]):
         got = float(torch.linalg.norm((b.G @ torch.linalg.inv(a.G))[:3, 3]))
         want = float(torch.linalg.norm((Gb @ torch.linalg.inv(Ga))[:3, 3]))
@@ -332,5 +339,5 @@ def test_warmup_scale_needs_a_depth_prior(urban):
     vo, kfs, _ = _warmup_with_true_depth(urban, 0.5)
     kfs[1].prior_disp = None
     before = [kf.G.clone() for kf in kfs]
-    assert vo._warmup_poses_to_depth_scale() is None and vo.warmup_scale_factor is None
+    assert vo.scale.warmup_poses_to_depth_scale(kfs, vo.K_ba, vo.s) is None
     assert all(torch.equal(kf.G, G) for kf, G in zip(kfs, before))

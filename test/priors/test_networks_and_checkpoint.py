@@ -100,7 +100,8 @@ def test_priors_api_shapes_and_chain(checkpoint, tmp_path):
 
 
 def test_bf16_priors_match_fp32_and_leave_the_checkpoint_fp32(checkpoint):
-    from sginit_ros.priors.api import cpu_has_native_bf16, resolve_precision
+    from sginit_ros.cpu_info import cpu_has_native_bf16
+    from sginit_ros.priors.api import resolve_precision
 
     frames = [np.random.default_rng(i).integers(0, 255, (48, 80, 3), dtype=np.uint8) for i in range(2)]
     fp32, bf16 = Priors(checkpoint, precision="fp32"), Priors(checkpoint, precision="bf16")
@@ -120,7 +121,8 @@ def test_bf16_priors_match_fp32_and_leave_the_checkpoint_fp32(checkpoint):
 
 
 def test_the_native_bf16_check_can_be_forced_either_way(monkeypatch):
-    from sginit_ros.priors.api import NATIVE_BF16_ENV, cpu_has_native_bf16, resolve_precision
+    from sginit_ros.cpu_info import NATIVE_BF16_ENV, cpu_has_native_bf16
+    from sginit_ros.priors.api import resolve_precision
 
     for value, native, dtype in (("0", False, torch.float32), ("1", True, torch.bfloat16)):
         monkeypatch.setenv(NATIVE_BF16_ENV, value)
@@ -128,7 +130,7 @@ def test_the_native_bf16_check_can_be_forced_either_way(monkeypatch):
         assert resolve_precision("auto", torch.device("cpu")) == dtype
         assert resolve_precision("fp32", torch.device("cpu")) == torch.float32  # an explicit choice stands
     monkeypatch.setenv(NATIVE_BF16_ENV, "yes")
-    with pytest.raises(PriorsError, match=NATIVE_BF16_ENV):
+    with pytest.raises(ValueError, match=NATIVE_BF16_ENV):
         cpu_has_native_bf16()
 
 

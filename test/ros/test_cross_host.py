@@ -51,7 +51,7 @@ def test_viewer_in_another_namespace_receives_odometry(two_hosts, tmp_path, venv
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")  # this test's own link, not localhost
     netns = ["ip", "netns", "exec"]
     viewer = subprocess.Popen([*netns, ns_b, sys.executable, str(HELPERS / "count_odometry.py"),
-                               "/vo_node/odometry", "25"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               "/vo_node/odometry", "40", "15"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
     node = subprocess.Popen([*netns, ns_a, str(venv_bin / "vo_node"), "--ros-args", "-p",
                              "frontend.image_height:=96", "-p", "frontend.image_width:=320",

@@ -152,7 +152,8 @@ def test_replay_reproduces_sginit_run_and_records_outputs(venv_bin, drive_bag, t
                            "-p", f"record_out:={rec}", "-p", f"output.trajectory_dir:={tmp_path / 'traj'}"],
                           capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    tum = sorted((tmp_path / "traj").glob("*_tum.txt"))
+    tum = sorted((tmp_path / "traj").glob("trajectory-*/trajectory_tum.txt"))
+    assert (tmp_path / "traj" / "latest" / "trajectory_tum.txt").is_file()  # results.py's rule
     assert len(tum) == 1
     ours, theirs = np.loadtxt(tum[0]), np.loadtxt(run_out / "trajectory_tum.txt")
     assert ours.shape == theirs.shape == (40, 8)

@@ -1,11 +1,12 @@
-"""vo_node's own values for the frontend's auto settings (no DDS needed)."""
+"""vo_node's runtime and the values it resolves for the frontend's auto settings (no DDS needed)."""
 import pytest
 
 from sginit_ros.config import SginitConfig, from_flat
-from sginit_ros.pipeline import build_vo
+from sginit_ros.engine import build_vo
+from sginit_ros.modes import resolve_auto
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
-from sginit_ros.ros.vo_node import resolve_node_frontend
+from sginit_ros.ros.vo_node import node_runtime
 
 
 def _cfg(**flat):
@@ -20,8 +21,7 @@ def _cfg(**flat):
     ({"frontend.motion_filter_preset": "fast", "frontend.flow_threads": 2}, "fast", 2),  # explicit values win
 ])
 def test_node_resolves_the_motion_filter_and_flow_threads(flat, preset, threads):
-    cfg = _cfg(**flat)
-    resolve_node_frontend(cfg)
-    assert cfg.frontend.flow_threads == threads
+    cfg = resolve_auto(_cfg(**flat), node_runtime(_cfg(**flat)))
+    assert cfg.frontend.flow_threads == threads and cfg.engine_threads == 1
     vo = build_vo(cfg, Priors(new_checkpoint(PriorsMeta(height=64, width=192))))
-    assert vo.motion_filter_preset == preset
+    assert vo.motion.preset == preset and vo.operator.p.threads == threads

@@ -32,9 +32,9 @@ def test_live_queue_drops_the_oldest_frame_and_counts_it(urban):
 
 def test_background_mapping_tracks_every_frame_and_hands_over_the_map(urban):
     outputs, mapped, warnings = [], [], []
-    worker = VoWorker(lambda: VisualOdometry(SMALL), outputs.append, warnings.append, live=False, queue_size=2,
+    worker = VoWorker(lambda: VisualOdometry(SMALL, background_mapping=True, keep_retired_depth=False),
+                      outputs.append, warnings.append, live=False, queue_size=2,
                       background_mapping=True, on_mapped=lambda vo: mapped.append(vo.newest_mapped_keyframe()))
-    assert worker.vo.background_mapping and not worker.vo.keep_retired_depth  # live: bounded memory
     worker.start()
     for f in urban:
         assert worker.submit(FrameItem(f, "cam", time.monotonic_ns()), timeout=30)
@@ -57,7 +57,7 @@ def test_call_soon_runs_between_frames_and_hands_back_results_and_errors(urban):
     worker.start()
     for f in list(urban)[:3]:
         worker.submit(FrameItem(f, "cam", time.monotonic_ns()), timeout=30)
-    count = worker.call_soon(lambda vo: len(vo.records))  # (a service's coroutine polls this)
+    count = worker.call_soon(lambda vo: len(vo.graph.frames))  # (a service's coroutine polls this)
     failing = worker.call_soon(lambda vo: 1 / 0)
     assert count.result(timeout=30) == len(outputs) > 0  # (every frame queued before it was tracked)
     with pytest.raises(ZeroDivisionError):

@@ -1,0 +1,209 @@
+"""The mapper: optimises what the frontend queued, in three steps so that a caller can hold
+the map's lock only while reading and writing it: plan (the graph's new edges, a snapshot
+of the window and the priors' stacks), optimise (rounds of update operator -> dense BA,
+outside the lock) and apply (write the window back, or drop it when a new session began
+meanwhile). It also runs DepthNet for keyframes whose depth track() deferred."""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import torch
+
+from sginit_ros.backend.ba_round import ba_round
+from sginit_ros.backend.dba import BAParams
+from sginit_ros.backend.scale import ScaleKeeper, observed_prior_scale
+from sginit_ros.config import FrontendConfig
+from sginit_ros.frontend.initializers import Initializer
+from sginit_ros.frontend.keyframe_graph import KeyframeGraph
+from sginit_ros.frontend.types import Keyframe
+from sginit_ros.geometry.lie import se3_inv, se3_orthonormalize
+from sginit_ros.geometry.projective import pixel_grid
+
+
+@dataclass
+class MappingJob:
+    """A snapshot of the window for one mapping run (taken under the state lock)."""
+    warmup: bool
+    generation: int
+    ids: list[int]
+    edges: list[tuple[int, int]]
+    rounds: int
+    fixed: torch.Tensor
+    G: torch.Tensor
+    disp: torch.Tensor
+    images: dict
+    K_ba: torch.Tensor
+    prior: torch.Tensor | None
+    scale_prior: torch.Tensor | None  # DepthNet's inverse depth per keyframe (NaN: none), for the scale prior
+    # DepthNet's own inverse depths (NaN: none) where the map's ratio to them is measured: in a warm-up
+    # for the scale prior, in every later run for the scale anchor
+    depthnet: torch.Tensor | None = None
+    scale_target: float | None = None  # the ratio the scale anchor holds, once it has one
+    sets_anchor: bool = False  # the first run on a window free of warm-up keyframes: its ratio becomes the target
+    prior_scale: float | None = None  # the result: where the map settled against DepthNet
+
+
+@dataclass
+class MappingResult:
+    G: torch.Tensor
+    disp: torch.Tensor
+    valid_share: float  # confident BA-grid pixels on the newest keyframe's edges
+
+
+class Mapper:
+    def __init__(self, cfg: FrontendConfig, graph: KeyframeGraph, initializer: Initializer, operator,
+                 scale: ScaleKeeper, lock: threading.RLock, grid_hw: tuple[int, int]):
+        self.cfg, self.graph, self.initializer, self.operator = cfg, graph, initializer, operator
+        self.scale, self._lock, self.grid_hw = scale, lock, grid_hw
+        self.ba_params = BAParams(iterations=cfg.ba_iterations, prior_weight=cfg.depth_prior_weight,
+                                  scale_weight=cfg.depth_scale_weight, huber_px=cfg.huber_px)
+
+    @property
+    def has_work(self) -> bool:
+        """New keyframes, or a complete warm-up."""
+        g = self.graph
+        return bool(g.pending) and (g.initialized or len(g.active) >= self.cfg.warmup_keyframes)
+
+    # ------------------------------------------------------------------ depth priors
+    def run_depth_priors(self) -> None:
+        """DepthNet for the queued keyframes whose run track() deferred, outside the state
+        lock; each then starts from the priors' depth as it would have in line."""
+        g = self.graph
+        with self._lock:
+            todo = [(k, g.keyframes[k].depth_input, g.generation) for k in g.pending
+                    if g.keyframes[k].depth_input is not None]
+        for kid, x, generation in todo:
+            with self._lock:
+                history = g.keyframes_before(kid)
+            raw, disp = self.initializer.depth_prior(x, history, self.grid_hw)
+            with self._lock:
+                if generation == g.generation and g.keyframes[kid].depth_input is not None:
+                    self._set_depth_prior(g.keyframes[kid], raw, disp)  # (else a new session meanwhile)
+
+    def _set_depth_prior(self, kf: Keyframe, raw: torch.Tensor, disp: torch.Tensor) -> None:
+        kf.prior_disp, kf.disp, kf.depth_input = raw, disp, None
+        if self.cfg.depth_prior_weight > 0:
+            kf.disp_prior = disp.clone()
+
+    # ------------------------------------------------------------------ plan / optimise / apply
+    def plan(self, K_ba: torch.Tensor) -> MappingJob | None:
+        """Under the state lock: the graph changes the pending keyframes bring (warm-up
+        graph, or their edges and the window's retirements) and a snapshot of the window."""
+        if not self.has_work:
+            return None
+        g = self.graph
+        for kid in g.pending:  # (queued after run_depth_priors: rare, so run here, in the lock)
+            kf = g.keyframes[kid]
+            if kf.depth_input is not None:
+                self._set_depth_prior(kf, *self.initializer.depth_prior(kf.depth_input, g.keyframes_before(kid),
+                                                                        self.grid_hw))
+        pending, g.pending = g.pending, []
+        warmup = not g.initialized
+        if warmup:
+            if self.cfg.warmup_depth_scale:
+                self.scale.warmup_poses_to_depth_scale([g.keyframes[k] for k in g.active], K_ba,
+                                                       self.cfg.ba_downsample)
+            g.connect_warmup()
+        else:
+            g.connect_new(pending)
+        ids = list(g.active)
+        pos = {k: n for n, k in enumerate(ids)}
+        edges = [(i, j) for i, j in g.edges if i in pos and j in pos]
+        # The two oldest poses stay fixed: they set the gauge and carry the scale forward
+        # (the warm-up fixes only the first).
+        fixed_ids = {ids[0]} if warmup else set(ids[:2])
+        return MappingJob(
+            warmup=warmup, generation=g.generation, ids=ids, edges=edges,
+            rounds=self.cfg.init_iterations if warmup else self.cfg.update_iterations,
+            fixed=torch.tensor([k in fixed_ids for k in ids]),
+            G=torch.stack([g.keyframes[k].G for k in ids]), disp=torch.stack([g.keyframes[k].disp for k in ids]),
+            images={k: g.keyframes[k].image for k in ids}, K_ba=K_ba, prior=self._prior_stack(ids),
+            scale_prior=self._scale_prior_stack(ids), depthnet=self._depthnet_stack(ids, warmup),
+            scale_target=None if warmup else self.scale.anchor_scale,
+            sets_anchor=not warmup and self.scale.sets_anchor(ids))
+
+    def optimize(self, job: MappingJob) -> MappingResult:
+        """Rounds of (update operator -> dense BA) over the job's window, outside the state lock."""
+        ids, edges = job.ids, job.edges
+        G, disp = job.G, job.disp
+        if not edges:
+            return MappingResult(G, disp, 0.0)
+        pos = {k: n for n, k in enumerate(ids)}
+        ii = torch.tensor([pos[i] for i, _ in edges])
+        jj = torch.tensor([pos[j] for _, j in edges])
+        grid = pixel_grid(*self.grid_hw)
+        new_edges = [n for n, (i, j) in enumerate(edges) if ids[-1] in (i, j)]
+        valid_share = 0.0
+        # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
+        # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
+        hint = None if self.initializer.induces_edge_flow else self.graph.chain_flow
+        for _ in range(job.rounds):
+            G, disp, tw, _ = ba_round(G, disp, job.K_ba, ii, jj, grid,
+                                      lambda induced: self.operator.targets(job.images, edges, induced, hint),
+                                      job.fixed, self.ba_params, job.prior, job.scale_prior)
+            if new_edges:
+                valid_share = float((tw[new_edges, ..., 0] > 0.1).double().mean())
+        if job.depthnet is not None:
+            observed = job.prior_scale = observed_prior_scale(job.depthnet, G, disp, tw, ii, jj, job.K_ba)
+            G, disp = self.scale.anchor(G, disp, observed, job.scale_target)
+        return MappingResult(G, disp, valid_share)
+
+    def apply(self, job: MappingJob, result: MappingResult) -> str:
+        """Under the state lock: write the optimised window back. Keyframes the frontend
+        added meanwhile keep their pose relative to the newest optimised one. Returns what
+        happened: "stale" (a new session began meanwhile: nothing written), "initialized"
+        (the warm-up), "lost" (too few confident pixels: the caller starts a new session)
+        or "mapped"."""
+        g = self.graph
+        if job.generation != g.generation:
+            return "stale"
+        G, disp = result.G, result.disp
+        newest = g.keyframes[job.ids[-1]]
+        correction = se3_inv(job.G[-1]) @ G[-1]
+        for n, k in enumerate(job.ids):
+            g.keyframes[k].G = G[n]
+            g.keyframes[k].disp = disp[n]
+        for k in g.active:
+            if k > newest.id:
+                g.keyframes[k].G = se3_orthonormalize(g.keyframes[k].G @ correction)
+        if job.sets_anchor:
+            self.scale.anchor_scale = job.prior_scale
+        if job.warmup:
+            g.initialized = True
+            self.scale.warmup_prior_scale, self.scale.warmup_last_id = job.prior_scale, job.ids[-1]
+            return "initialized"
+        if result.valid_share < self.cfg.min_valid_fraction:
+            return "lost"
+        g.remove_redundant(job.K_ba)
+        return "mapped"
+
+    # ------------------------------------------------------------------ the priors' stacks
+    def _prior_stack(self, ids: list[int]) -> torch.Tensor | None:
+        """(N, h, w) prior inverse depths of the window, NaN (no pull) where a keyframe has none."""
+        if self.cfg.depth_prior_weight <= 0:
+            return None
+        return self._nan_filled_stack([self.graph.keyframes[k].disp_prior for k in ids])
+
+    def _scale_prior_stack(self, ids: list[int]) -> torch.Tensor | None:
+        """(N, h, w) DepthNet's own inverse depths of the window times the ratio the warm-up settled
+        at (NaN where a keyframe has none): the scale prior's targets. None before the warm-up has
+        set that ratio (the first flows set the map's scale)."""
+        if self.cfg.depth_scale_weight <= 0 or self.scale.warmup_prior_scale is None:
+            return None
+        return self._nan_filled_stack([self.graph.keyframes[k].prior_disp for k in ids],
+                                      self.scale.warmup_prior_scale)
+
+    def _depthnet_stack(self, ids: list[int], warmup: bool) -> torch.Tensor | None:
+        """DepthNet's own inverse depths of the window where a run measures the map against them:
+        a warm-up's for the scale prior, a later run's for the scale anchor."""
+        wanted = self.cfg.depth_scale_weight > 0 if warmup else self.scale.anchor_gain > 0
+        return self._nan_filled_stack([self.graph.keyframes[k].prior_disp for k in ids]) if wanted else None
+
+    def _nan_filled_stack(self, maps: list, scale: float = 1.0) -> torch.Tensor | None:
+        """(N, h, w) float64 stack of per-keyframe maps times `scale`, NaN (no pull) where a keyframe
+        has none; None when none has one."""
+        if all(m is None for m in maps):
+            return None
+        none = torch.full(self.grid_hw, float("nan"), dtype=torch.float64)
+        return torch.stack([none if m is None else scale * m.double() for m in maps])

@@ -1,0 +1,108 @@
+"""The map's scale against DepthNet's: the warm-up's photometric step-length search, the
+ratio the map settles at after the warm-up (the depth-scale prior's target), and the scale
+anchor, which after each window BA rescales the window by a power of its drift from the
+ratio of the first window without warm-up keyframes.
+
+Monocular flows barely see the window's scale, so it drifts; DepthNet's scale against the
+truth is noisy frame to frame but does not drift, so a small gain cancels the drift and
+averages DepthNet's noise over the keyframes the gain spans."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sginit_ros.backend.dba import ScalePrior, log_depth_information
+from sginit_ros.frontend.types import Keyframe
+from sginit_ros.geometry.flow import photometric_check, upsample_flow
+from sginit_ros.geometry.lie import se3_inv
+from sginit_ros.geometry.projective import induced_flow
+
+# Step-length factors the warm-up tries against the depth prior (geometric, 0.25x to 4x).
+STEP_SEARCH_FACTORS = np.geomspace(0.25, 4.0, 33)
+
+
+def path_length(G: torch.Tensor) -> float:
+    """Length of the path through the camera centres of world->camera poses (N, 4, 4)."""
+    centres = -(G[:, :3, :3].transpose(1, 2) @ G[:, :3, 3:])[..., 0]
+    return float(torch.linalg.norm(centres[1:] - centres[:-1], dim=1).sum())
+
+
+def scaled_about_first(G: torch.Tensor, disp: torch.Tensor, s: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The same map s times larger about the first camera's centre c0: every camera keeps its
+    rotation, t_k -> s t_k + (s - 1) R_k c0, inverse depth -> disp / s (the flows are unchanged)."""
+    c0 = -(G[0, :3, :3].T @ G[0, :3, 3])
+    G = G.clone()
+    G[:, :3, 3] = s * G[:, :3, 3] + (s - 1) * (G[:, :3, :3] @ c0)
+    return G, disp / s
+
+
+def observed_prior_scale(depthnet, G, disp, tw, ii, jj, K_ba) -> float | None:
+    """Map inverse depth per unit of DepthNet's (depthnet: (N, h, w), NaN where none) where the
+    flows determine depth: the median over keyframes of each one's information-weighted mean
+    log-ratio, or None where no keyframe has information."""
+    term = ScalePrior.build(depthnet, log_depth_information(G, disp, K_ba, ii, jj, tw), 1.0)
+    if term is None:
+        return None
+    logs = term.mean_log_ratio(disp)[term.u.sum(1) > 0]
+    return float(torch.exp(logs.median())) if len(logs) else None
+
+
+class ScaleKeeper:
+    def __init__(self, anchor_gain: float):
+        self.anchor_gain = anchor_gain
+        self.warmup_last_id = -1  # the newest keyframe of the last warm-up
+        self.new_session()
+
+    def new_session(self) -> None:
+        self.warmup_prior_scale: float | None = None  # map per DepthNet inverse depth after the warm-up
+        self.anchor_scale: float | None = None  # the ratio the scale anchor holds
+
+    def sets_anchor(self, window_ids: list[int]) -> bool:
+        """Whether a (non-warm-up) run on this window sets the anchor's ratio: the first window free
+        of warm-up keyframes (the warm-up's map is not yet of one scale)."""
+        return self.anchor_gain > 0 and self.anchor_scale is None and window_ids[0] > self.warmup_last_id
+
+    def anchor(self, G, disp, observed: float | None, target: float | None):
+        """Undo the anchor's share of the window's drift from `target` (a similarity about its
+        oldest camera, which leaves every flow as it is)."""
+        if target is None or observed is None:
+            return G, disp
+        return scaled_about_first(G, disp, (observed / target) ** self.anchor_gain)
+
+    def warmup_poses_to_depth_scale(self, kfs: list[Keyframe], K_ba: torch.Tensor, s: int) -> float | None:
+        """Give the warm-up's translations the depth prior's scale. PoseNet reads speed poorly and
+        the two-view guess only continues a step length, so the warm-up's depths and poses start in
+        two scales, which the BA settles by shrinking the map; flow cannot tell (DIS started from a
+        short step's induced flow stays near it). So each warm-up step's length is searched along
+        its direction for the smallest photometric error of the previous keyframe warped with its
+        DepthNet depth; the median of the best factors rescales every step. Returns the factor, or
+        None when the priors gave no depth."""
+        if len(kfs) < 2 or any(kf.prior_disp is None for kf in kfs[:-1]):
+            return None
+        steps = [b.G @ se3_inv(a.G) for a, b in zip(kfs[:-1], kfs[1:])]  # T_b_a, before any change
+        best = [f for f in (self._best_step_factor(a, b, T, K_ba, s) for a, b, T in zip(kfs[:-1], kfs[1:], steps))
+                if f is not None]
+        if not best:
+            return None
+        factor = float(np.median(best))
+        for a, b, T in zip(kfs[:-1], kfs[1:], steps):
+            T = T.clone()
+            T[:3, 3] *= factor
+            b.G = T @ a.G
+        return factor
+
+    @staticmethod
+    def _best_step_factor(a: Keyframe, b: Keyframe, T: torch.Tensor, K_ba, s: int) -> float | None:
+        """The factor on the translation of T (T_b_a, b's pose from a; 0.25x-4x) whose induced
+        flow, with a's depth, best explains image b (median grey-level error), or None without motion."""
+        if float(torch.linalg.norm(T[:3, 3])) < 1e-9:
+            return None
+        errors = []
+        for f in STEP_SEARCH_FACTORS:
+            Tf = T.clone()
+            Tf[:3, 3] *= f
+            flow = induced_flow(a.G[None], (Tf @ a.G)[None], a.disp[None], K_ba)[0].numpy()
+            _, photo, inside = photometric_check(a.image, b.image, upsample_flow(flow, s, a.image.shape[:2]))
+            errors.append(float(np.median(photo[inside])) if inside.mean() > 0.2 else np.inf)
+        n = int(np.argmin(errors))
+        return float(STEP_SEARCH_FACTORS[n]) if np.isfinite(errors[n]) else None

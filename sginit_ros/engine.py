@@ -1,0 +1,51 @@
+"""Building the engine a configuration describes, for `sginit run`, the benchmarks and
+vo_node alike: its priors (loaded once), its initializer and facade (the modes' table is
+sginit_ros/modes.py), and torch's thread count."""
+from __future__ import annotations
+
+from sginit_ros.data.frame import DataError
+from sginit_ros.modes import init_mode, resolve_auto
+
+
+def load_priors(cfg):
+    """The priors checkpoint of cfg.init (resolved precision), or None for modes without priors."""
+    if not init_mode(cfg.init.mode).needs_priors:
+        return None
+    from sginit_ros.priors.api import Priors
+
+    if not cfg.init.priors_path:
+        raise DataError(f"init mode {cfg.init.mode!r} needs a priors checkpoint: pass --priors CKPT "
+                        "(config init.priors_path)")
+    return Priors.from_file(cfg.init.priors_path, cfg.device, cfg.init.priors_precision)
+
+
+def set_engine_threads(cfg) -> None:
+    """torch's CPU threads for the engine: cfg.engine_threads, or torch's default for 0 (resolve
+    the config first: vo_node's auto is 1)."""
+    if cfg.engine_threads > 0:
+        import torch
+
+        torch.set_num_threads(cfg.engine_threads)
+
+
+def build_vo(cfg, priors=None, background_mapping: bool = False, keep_retired_depth: bool = True):
+    """The Odometry facade cfg describes (auto values resolved as a batch run's unless cfg
+    came through modes.resolve_auto already). priors: loaded ones to share (else loaded
+    here). background_mapping / keep_retired_depth: the live options (VisualOdometry's)."""
+    mode = init_mode(cfg.init.mode)
+    cfg = resolve_auto(cfg)  # (a no-op on a resolved config)
+    if mode.needs_priors and priors is None:
+        priors = load_priors(cfg)
+    if not mode.bundle_adjustment:
+        from sginit_ros.frontend.posenet_odometry import PoseNetOdometry
+
+        return PoseNetOdometry(priors, (cfg.frontend.image_height, cfg.frontend.image_width))
+    from sginit_ros.frontend.initializers import DefaultInit, SGInit
+    from sginit_ros.frontend.vo import VisualOdometry
+
+    if mode.needs_priors:
+        initializer = SGInit(priors, use_depth=mode.use_depth, use_pose=mode.use_pose, warmup_only=mode.warmup_only)
+    else:
+        initializer = DefaultInit(constant_velocity=mode.constant_velocity)
+    return VisualOdometry(cfg.frontend, initializer, background_mapping=background_mapping,
+                          keep_retired_depth=keep_retired_depth)

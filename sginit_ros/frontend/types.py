@@ -1,0 +1,80 @@
+"""The engine's shared types: what track() returns, the final trajectory, a keyframe, and
+the `Odometry` contract both facades (VisualOdometry, PoseNetOdometry) implement."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Callable, Protocol
+
+import numpy as np
+import torch
+
+
+class Status(str, Enum):
+    INITIALIZING = "initializing"
+    TRACKING = "tracking"
+    LOST = "lost"
+
+
+@dataclass
+class TrackResult:
+    index: int
+    stamp_ns: int
+    T_world_cam: np.ndarray  # 4x4, the current estimate for this frame
+    is_keyframe: bool
+    status: Status
+    inv_depth: np.ndarray | None = None  # BA-grid inverse depth of a new keyframe
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Trajectory:
+    stamps_ns: np.ndarray  # (N,)
+    T_world_cam: np.ndarray  # (N, 4, 4)
+    is_keyframe: np.ndarray  # (N,) bool
+    indices: np.ndarray  # (N,) frame indices
+
+
+@dataclass
+class Keyframe:
+    id: int
+    frame_index: int
+    stamp_ns: int
+    image: np.ndarray | None  # grey working-resolution image (dropped when retired)
+    G: torch.Tensor  # world->camera (map frame of its session)
+    disp: torch.Tensor | None  # (h, w) BA-grid inverse depth (None once retired, unless kept)
+    session: int
+    flow_from_prev: np.ndarray | None = None  # motion-filter flow from the previous keyframe (full res)
+    disp_prior: torch.Tensor | None = None  # the priors' inverse depth in the map's scale, for the DBA's prior residual
+    prior_disp: torch.Tensor | None = None  # DepthNet's own inverse depth (priors' scale)
+    prior_step: float | None = None  # PoseNet's step from the previous keyframe (priors' scale)
+    depth_input: torch.Tensor | None = None  # DepthNet's input, until the mapper runs it (background mode)
+
+
+class Odometry(Protocol):
+    """What every driver (`sginit run`, vo_node, the worker, the benchmarks) may call."""
+
+    background_mapping: bool  # track() leaves the optimisation to map_pending() (another thread)
+    lost_count: int
+
+    def track(self, frame) -> TrackResult: ...
+
+    def reset(self) -> None: ...
+
+    def finish(self) -> Trajectory: ...
+
+    def refine_globally(self, log: Callable[[str], None] | None = None): ...
+
+    @property
+    def has_pending(self) -> bool: ...
+
+    def map_pending(self) -> bool: ...
+
+    def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]: ...
+
+    def newest_mapped_keyframe(self) -> tuple[int, np.ndarray] | None: ...
+
+    @property
+    def keyframe_count(self) -> int: ...
+
+    def keyframe_depths(self) -> dict[int, np.ndarray]: ...

@@ -1,0 +1,50 @@
+import json
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from sginit_ros.data.rgbd_folder import RgbdFolder
+from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
+from sginit_ros.eval.depth_metrics import depth_errors
+
+
+def test_depth_errors_median_scaling_and_cap():
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(2, 60, (20, 30))
+    gt[0, :5] = 0  # no ground truth there
+    perfect = depth_errors(gt, 0.25 * gt)  # right up to scale
+    assert perfect["abs_rel"] < 1e-9 and perfect["delta1"] == 1.0 and abs(perfect["scale"] - 4) < 1e-9
+    noisy = depth_errors(gt, gt * rng.uniform(0.8, 1.25, gt.shape))
+    assert 0.05 < noisy["abs_rel"] < 0.15 and noisy["rmse"] > 0
+    assert depth_errors(np.zeros((5, 5)), np.ones((5, 5))) is None
+    with_nan = gt.copy()
+    pred = gt.copy()
+    pred[1, 1] = np.nan
+    assert depth_errors(with_nan, pred)["abs_rel"] < 1e-9
+
+
+def test_rgbd_folder_reads_slambook2(shared_data):
+    src = RgbdFolder(shared_data / "slambook2_rgbd5")
+    assert len(src) == 5 and src[0].image.shape == (480, 640, 3)
+    d = src.depth(0)
+    assert d.dtype == np.float32 and 0.3 < np.median(d[d > 0]) < 10
+    assert src.gt_poses.shape == (5, 4, 4) and src.K[0, 0] == 518.0
+
+
+@pytest.mark.timeout(200)
+def test_eval_depth_cli_prints_metrics(tiny_synth, shared_data, tmp_path, venv_bin):
+    torch.manual_seed(0)
+    path = tmp_path / "p.pt"
+    new_checkpoint(PriorsMeta(height=64, width=192)).save(path)
+    proc = subprocess.run([str(venv_bin / "sginit"), "eval-depth", "--priors", str(path), "--input", str(tiny_synth),
+                           str(shared_data / "slambook2_rgbd5"), "--stride", "3"], capture_output=True, text=True,
+                          timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert set(out["mean"]) >= {"abs_rel", "sq_rel", "rmse", "delta1"}
+    assert out[str(tiny_synth)]["frames"] == 4 and out["mean"]["abs_rel"] > 0
+    bad = subprocess.run([str(venv_bin / "sginit"), "eval-depth", "--priors", str(tmp_path / "nope.pt"), "--input",
+                          str(tiny_synth)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "does not exist" in bad.stderr

@@ -1,0 +1,54 @@
+"""The modes' table and the one resolver of auto values (sginit_ros/modes.py), and torch's
+thread count (engine.set_engine_threads), as `sginit run` and vo_node use them."""
+import dataclasses
+
+import pytest
+import torch
+
+from sginit_ros.config import SginitConfig, flatten, from_flat
+from sginit_ros.engine import set_engine_threads
+from sginit_ros.modes import BATCH, INIT_MODES, MODE_NAMES, NODE_LIVE, NODE_REPLAY, resolve_auto
+
+
+@pytest.fixture
+def keep_threads():
+    n = torch.get_num_threads()
+    yield n
+    torch.set_num_threads(n)
+
+
+def test_engine_threads_auto_and_explicit(keep_threads):
+    set_engine_threads(resolve_auto(from_flat({}), BATCH))  # batch runs: torch's default is left alone
+    assert torch.get_num_threads() == keep_threads
+    set_engine_threads(resolve_auto(from_flat({}), NODE_LIVE))  # vo_node's automatic choice
+    assert torch.get_num_threads() == 1
+    set_engine_threads(resolve_auto(from_flat({"engine_threads": 2}), NODE_LIVE))  # the user's value wins
+    assert torch.get_num_threads() == 2
+
+
+@pytest.mark.parametrize("runtime", [BATCH, NODE_LIVE, NODE_REPLAY])
+@pytest.mark.parametrize("mode", MODE_NAMES)
+def test_every_auto_value_is_resolved_once_and_explicit_values_stay(mode, runtime):
+    cfg = from_flat({"init.mode": mode})
+    resolved = resolve_auto(cfg, runtime)
+    values = flatten(resolved)
+    assert not [k for k, v in values.items() if v == "auto" or (k.endswith("scale_anchor_gain") and v < 0)]
+    assert resolved.frontend.flow_threads == (2 if runtime == BATCH else 1)
+    assert resolved.engine_threads == (0 if runtime == BATCH else 1)
+    assert resolved.init.priors_precision in ("fp32", "bf16")
+    live = runtime == NODE_LIVE
+    assert resolved.frontend.motion_filter_preset == ("ultrafast" if live else INIT_MODES[mode].motion_filter_preset)
+    assert resolved.frontend.scale_anchor_gain == INIT_MODES[mode].scale_anchor_gain
+    assert resolve_auto(resolved, BATCH) == resolved  # (idempotent: a resolved config stays as it is)
+    assert flatten(cfg) == flatten(from_flat({"init.mode": mode}))  # the input is not changed
+    explicit = dataclasses.replace(cfg, frontend=dataclasses.replace(cfg.frontend, motion_filter_preset="fast",
+                                                                     scale_anchor_gain=0.3, flow_threads=3))
+    fe = resolve_auto(explicit, runtime).frontend
+    assert (fe.motion_filter_preset, fe.scale_anchor_gain, fe.flow_threads) == ("fast", 0.3, 3)
+
+
+def test_the_table_names_what_each_mode_needs():
+    assert MODE_NAMES[0] == SginitConfig().init.mode == "default"
+    assert [m for m in MODE_NAMES if not INIT_MODES[m].needs_priors] == ["default", "default_cv"]
+    assert [m for m in MODE_NAMES if not INIT_MODES[m].bundle_adjustment] == ["posenet_only"]
+    assert [m for m in MODE_NAMES if INIT_MODES[m].scale_anchor_gain > 0] == ["sginit"]
