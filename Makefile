@@ -13,6 +13,7 @@ $(STAMP): requirements.txt requirements-test.txt constraints.txt setup.py setup.
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install $(PIP_FLAGS) -r requirements.txt -r requirements-test.txt -c constraints.txt
 	$(PY) -m pip install $(PIP_FLAGS) --no-deps --no-build-isolation -e .
+	$(PY) -m sginit_ros.backend.ba_kernels  # numba compiles the BA core into its cache, once per install
 	touch $@
 
 venv: $(STAMP)

@@ -24,6 +24,7 @@ vo_node:
     frontend:
       image_height: 192      # working resolution (K is scaled with the resize)
       image_width: 640
+      crop_center_y: -1.0    # >= 0: crop other aspect ratios to the working one, rows centred here (fraction)
       ba_downsample: 8       # BA grid = working resolution / 8
       motion_threshold: 2.4  # mean flow in BA-grid pixels that makes a keyframe
       max_keyframe_gap: 4    # a moving camera gets a keyframe at least every 4 frames
@@ -66,6 +67,7 @@ vo_node:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (sginit modes)
       priors_precision: auto  # fp32 | bf16 | auto: bf16 on a CPU with native bf16 (AVX512-BF16 or AMX), else fp32
+      priors_runtime: auto    # torch | onnxruntime | auto: onnxruntime for fp32 on a CPU, else torch
     output:
       path_max_length: 1024
       trajectory_dir: trajectories

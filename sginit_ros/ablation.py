@@ -115,7 +115,7 @@ def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = N
     needs = [m for m in suite.modes if INIT_MODES[m].needs_priors]
     if needs and not priors:
         raise DataError(f"modes {', '.join(needs)} need --priors LABEL=CKPT")
-    loaded = {label: Priors.from_file(path, cfg.device, resolved.init.priors_precision)
+    loaded = {label: Priors.from_file(path, cfg.device, resolved.init.priors_precision, resolved.init.priors_runtime)
               for label, path in priors.items()}
     size = (cfg.frontend.image_height, cfg.frontend.image_width)
     rows = []

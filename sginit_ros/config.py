@@ -47,6 +47,8 @@ class FrontendConfig:
     """The engine's settings; docs/CONFIG.md gives each one's meaning and the evidence for its default."""
     image_height: int = 192  # working resolution; inputs are resized, K scaled with them
     image_width: int = 640
+    crop_center_y: float = -1.0  # >= 0: inputs of another aspect ratio are first cropped to the working one, a
+    # band of rows centred at this fraction of the height (the horizon's); -1: resized as they are (squashed)
     ba_downsample: int = 8  # BA grid = working resolution / ba_downsample
     motion_threshold: float = 2.4  # mean flow (BA-grid px) that makes a new keyframe
     max_keyframe_gap: int = 4  # frames after which a moving camera gets a keyframe anyway
@@ -97,6 +99,7 @@ class FrontendConfig:
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
 PRIORS_PRECISIONS = ("auto", "fp32", "bf16")  # the priors networks' arithmetic (sginit_ros.priors.api)
+PRIORS_RUNTIMES = ("auto", "torch", "onnxruntime")  # where they run (sginit_ros.priors.runtime)
 
 # `sginit run --global-ba PROFILE`: the frontend settings it stands for (full: the configured rounds,
 # every edge measured afresh; fast: one round that keeps the window's flow where the estimate barely moved)
@@ -112,6 +115,7 @@ class InitConfig:
     priors_path: str = ""  # checkpoint file for the priors (sginit modes)
     priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
     # (AVX512-BF16 or AMX), else fp32 (emulated bf16 is slower)
+    priors_runtime: str = "auto"  # torch | onnxruntime | auto = onnxruntime for fp32 on a CPU, else torch
 
 
 @dataclass
@@ -156,6 +160,8 @@ class SginitConfig:
         if fe.motion_filter_preset not in DIS_PRESETS + ("auto",):
             raise ConfigError("frontend.motion_filter_preset must be ultrafast, fast, medium or auto, "
                               f"got {fe.motion_filter_preset!r}")
+        if not (fe.crop_center_y == -1 or 0 <= fe.crop_center_y <= 1):  # also rejects NaN
+            raise ConfigError(f"frontend.crop_center_y must be in [0, 1] or -1 (no crop), got {fe.crop_center_y}")
         for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
@@ -176,6 +182,9 @@ class SginitConfig:
         if self.init.priors_precision not in PRIORS_PRECISIONS:
             raise ConfigError(f"init.priors_precision must be one of {', '.join(PRIORS_PRECISIONS)}, "
                               f"got {self.init.priors_precision!r}")
+        if self.init.priors_runtime not in PRIORS_RUNTIMES:
+            raise ConfigError(f"init.priors_runtime must be one of {', '.join(PRIORS_RUNTIMES)}, "
+                              f"got {self.init.priors_runtime!r}")
         if self.init.mode not in MODE_NAMES:
             raise ConfigError(f"init.mode must be one of {', '.join(MODE_NAMES)}, got {self.init.mode!r}")
         if self.replay_rate < 0:

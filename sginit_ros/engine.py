@@ -16,7 +16,8 @@ def load_priors(cfg):
     if not cfg.init.priors_path:
         raise DataError(f"init mode {cfg.init.mode!r} needs a priors checkpoint: pass --priors CKPT "
                         "(config init.priors_path)")
-    return Priors.from_file(cfg.init.priors_path, cfg.device, cfg.init.priors_precision)
+    cfg = resolve_auto(cfg)
+    return Priors.from_file(cfg.init.priors_path, cfg.device, cfg.init.priors_precision, cfg.init.priors_runtime)
 
 
 def set_engine_threads(cfg) -> None:
@@ -39,7 +40,8 @@ def build_vo(cfg, priors=None, background_mapping: bool = False, keep_retired_de
     if not mode.bundle_adjustment:
         from sginit_ros.frontend.posenet_odometry import PoseNetOdometry
 
-        return PoseNetOdometry(priors, (cfg.frontend.image_height, cfg.frontend.image_width))
+        fe = cfg.frontend
+        return PoseNetOdometry(priors, (fe.image_height, fe.image_width), fe.crop_center_y)
     from sginit_ros.frontend.initializers import DefaultInit, SGInit
     from sginit_ros.frontend.vo import VisualOdometry
 

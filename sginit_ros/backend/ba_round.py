@@ -4,19 +4,17 @@ from __future__ import annotations
 
 from typing import Callable
 
-import numpy as np
 import torch
 
-from sginit_ros.backend.dba import BAParams, BAReport, dense_ba
-from sginit_ros.geometry.projective import project_edges
+from sginit_ros.backend.dba import BAParams, BAReport, dense_ba, induced_flow_of_edges
 
 
 def ba_round(G: torch.Tensor, disp: torch.Tensor, K_ba: torch.Tensor, ii: torch.Tensor, jj: torch.Tensor,
-             grid: torch.Tensor, measure: Callable, fixed: torch.Tensor, params: BAParams, prior=None,
+             measure: Callable, fixed: torch.Tensor, params: BAParams, prior=None,
              scale_prior=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, BAReport]:
     """measure(induced (E, h, w, 2) float32) -> (targets, weights). Returns poses, depths, the
     weights (torch) and the BA report."""
-    induced = (project_edges(G[ii], G[jj], disp[ii], K_ba, grid).coords - grid).numpy().astype(np.float32)
+    induced = induced_flow_of_edges(G, disp, K_ba, ii, jj)
     targets, weights = measure(induced)
     tw = torch.from_numpy(weights).double()
     G, disp, report = dense_ba(G, disp, K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed, params,

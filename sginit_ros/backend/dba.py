@@ -5,27 +5,25 @@ on the BA grid. Residuals: for every edge (i, j), the 2-channel difference
 between the target coordinates p*_ij (from the update operator) and the
 projection of frame i's pixels into frame j, weighted per pixel and channel.
 Optionally a prior residual alpha * (d - d_prior) on inverse depth, and a depth-scale
-prior: one residual per keyframe on the information-weighted mean of log(d / d_prior), which
-ties each depth map's scale (not its shape) to the priors'.
+prior: one residual per depth map on the information-weighted mean of log(d / d_prior), which
+ties each map's scale (not its shape) to the priors'.
 
 Gauss-Newton / Levenberg-Marquardt; the depths form a block-diagonal system,
 eliminated by a Schur complement, so the solve is a dense 6M x 6M system over
-the M free poses. Poses marked fixed set the gauge.
+the M free poses. Poses marked fixed set the gauge. The per-pixel work of each step is
+compiled (backend/ba_kernels.py); this module holds the step's logic in numpy, float64.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
-from sginit_ros.geometry.lie import se3_adjoint, se3_exp, se3_inv
-from sginit_ros.geometry.projective import pixel_grid, project_edges
+from sginit_ros.backend import ba_kernels as kernels
 
 MIN_DISP, MAX_DISP = 1e-3, 1e3
 BACKTRACK = (1.0, 0.5, 0.25)  # step lengths tried before a step is rejected
-
-
-SCHUR_CHUNK = 64  # depth maps per step of the Schur complement's assembly (bounded memory)
 
 
 @dataclass
@@ -50,24 +48,16 @@ class BAReport:
     notes: list[str] = field(default_factory=list)
 
 
-def robust_factor(r: torch.Tensor, huber_px: float) -> torch.Tensor | None:
-    """(..., 1) Huber weight of each pixel's 2-vector residual (IRLS), or None for least squares:
-    the confidence of flow targets misses consistent-but-wrong matches at large motion."""
-    if huber_px <= 0:
-        return None
-    norm = torch.linalg.norm(r, dim=-1, keepdim=True)
-    return torch.where(norm > huber_px, huber_px / norm.clamp(min=1e-12), torch.ones_like(norm))
-
-
 def log_depth_information(poses, disps, intrinsics, ii, jj, weights, grid=None) -> torch.Tensor:
     """(N, h w) how strongly the flows pin each pixel's log inverse depth: sum over the edges
     leaving its map of weight * |d coords / d log d|^2. (Confidence alone is high where flow is
     sure but parallax is small, e.g. far away, and says nothing of depth there.)"""
-    N = disps.shape[0]
-    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid, jacobians=True, jacobian_i=False)
-    w = weights * proj.valid[..., None]
-    per_edge = (w * proj.J_d ** 2).sum(-1) * disps[ii] ** 2
-    return torch.zeros(N, disps[0].numel(), dtype=disps.dtype).index_add_(0, ii, per_edge.reshape(len(ii), -1))
+    N, h, w = disps.shape
+    G, ii_n, jj_n = _np(poses), _index(ii), _index(jj)
+    W = _np(weights).reshape(len(ii_n), h * w, 2)
+    info = kernels.depth_information(kernels.relative_poses(G, ii_n, jj_n), _np(disps).reshape(N, h * w), ii_n,
+                                     _np(intrinsics).reshape(4), h, w, W, N)
+    return torch.from_numpy(info).to(disps.dtype)
 
 
 @dataclass
@@ -106,21 +96,156 @@ class ScalePrior:
         return self.sqrt_beta * self.u / disps.reshape(self.u.shape)
 
 
-def _cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha, huber_px=0.0,
-          scale: ScalePrior | None = None) -> float:
-    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid)
-    w = weights * proj.valid[..., None]
-    r = targets - proj.coords
-    f = robust_factor(r, huber_px)
-    if f is not None:  # Huber: rho(x) = 2k|x| - k^2 past k, i.e. x^2 (2f - f^2) with f = k/|x|
-        w = w * (2 * f - f * f)
-    cost = (w * r * r).sum()
-    if prior is not None and alpha > 0:
-        ok = torch.isfinite(prior) & (prior > 0)
-        cost = cost + alpha * ((disps - prior)[ok] ** 2).sum()
-    if scale is not None:
-        cost = cost + (scale.residual(disps) ** 2).sum()
-    return float(cost)
+def _np(t) -> np.ndarray:
+    """A float64 C-contiguous numpy copy-or-view of a tensor or array."""
+    a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _index(t) -> np.ndarray:
+    a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
+    return np.ascontiguousarray(a, dtype=np.int64).reshape(-1)
+
+
+def se3_exp_np(xi: np.ndarray) -> np.ndarray:
+    """(M, 6) -> (M, 4, 4), geometry/lie.py's se3_exp in numpy."""
+    tau, phi = xi[:, :3], xi[:, 3:]
+    theta = np.linalg.norm(phi, axis=1)
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    a = np.where(small, 1 - t2 / 6, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24, (1 - np.cos(t)) / (t * t))
+    c = np.where(small, 1.0 / 6 - t2 / 120, (t - np.sin(t)) / (t * t * t))
+    W = np.zeros((len(xi), 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 0] = -phi[:, 2], phi[:, 1], phi[:, 2]
+    W[:, 1, 2], W[:, 2, 0], W[:, 2, 1] = -phi[:, 0], -phi[:, 1], phi[:, 0]
+    WW = W @ W
+    eye = np.eye(3)
+    T = np.zeros((len(xi), 4, 4))
+    T[:, :3, :3] = eye + a[:, None, None] * W + b[:, None, None] * WW
+    T[:, :3, 3] = ((eye + b[:, None, None] * W + c[:, None, None] * WW) @ tau[:, :, None])[..., 0]
+    T[:, 3, 3] = 1
+    return T
+
+
+@dataclass
+class _Problem:
+    """One dense_ba call's fixed inputs, in numpy."""
+    K: np.ndarray
+    h: int
+    w: int
+    ii: np.ndarray
+    jj: np.ndarray
+    targets: np.ndarray  # (E, n, 2)
+    weights: np.ndarray  # (E, n, 2), 0 where a target is broken
+    var: np.ndarray  # (N,) free-pose index, -1 for fixed poses
+    free: np.ndarray
+    edge_start: np.ndarray  # CSR of the edges by source map
+    edge_order: np.ndarray
+    params: BAParams
+    prior: np.ndarray | None  # (N, n), where prior_ok
+    prior_ok: np.ndarray | None
+    alpha: float
+    scale: tuple | None  # (q, u, sqrt_beta) of the depth-scale prior, numpy (N, n)
+
+
+def _problem(G: np.ndarray, D: np.ndarray, h: int, w: int, intrinsics, ii, jj, targets, weights, fixed,
+             params: BAParams, prior=None, scale_prior=None) -> _Problem:
+    """dense_ba's fixed inputs in numpy (G (N, 4, 4), D (N, n) the current estimate)."""
+    N, n = D.shape
+    ii_n, jj_n = _index(ii), _index(jj)
+    E = len(ii_n)
+    T = _np(targets).reshape(E, n, 2).copy()
+    W = np.clip(np.nan_to_num(_np(weights).reshape(E, n, 2), nan=0.0, posinf=0.0), 0, None)
+    bad = ~np.isfinite(T)
+    if bad.any():  # a broken target gets no say instead of poisoning the whole system
+        W[bad] = 0.0
+        T = np.nan_to_num(T, nan=0.0, posinf=0.0, neginf=0.0)
+    K = _np(intrinsics).reshape(4)
+    fixed_n = _np(fixed).astype(bool).reshape(N)
+    var = np.full(N, -1, np.int64)
+    free = np.flatnonzero(~fixed_n)
+    var[free] = np.arange(len(free))
+    order = np.argsort(ii_n, kind="stable")
+    edge_start = np.searchsorted(ii_n[order], np.arange(N + 1)).astype(np.int64)
+    alpha = params.prior_weight if prior is not None else 0.0
+    prior_n = prior_ok = None
+    if alpha > 0:
+        prior_n = _np(prior).reshape(N, n)
+        prior_ok = np.isfinite(prior_n) & (prior_n > 0)
+    scale = None
+    if scale_prior is not None and params.scale_weight > 0 and not params.motion_only:
+        info = kernels.depth_information(kernels.relative_poses(G, ii_n, jj_n), D, ii_n, K, h, w, W, N)
+        term = ScalePrior.build(torch.from_numpy(_np(scale_prior).reshape(N, n)), torch.from_numpy(info),
+                                params.scale_weight)
+        if term is not None:
+            scale = (term.target.numpy(), term.u.numpy(), term.sqrt_beta)
+    return _Problem(K, h, w, ii_n, jj_n, T, W, var, free, edge_start, order.astype(np.int64), params, prior_n,
+                    prior_ok, alpha, scale)
+
+
+def _cost(problem: _Problem, G: np.ndarray, D: np.ndarray) -> float:
+    p = problem
+    Gji = kernels.relative_poses(G, p.ii, p.jj)
+    cost = float(kernels.edge_costs(Gji, D, p.ii, p.K, p.h, p.w, p.targets, p.weights, p.params.huber_px).sum())
+    if p.alpha > 0:
+        diff = (D - p.prior)[p.prior_ok]
+        cost += p.alpha * float((diff * diff).sum())
+    if p.scale is not None:
+        q, u, sqrt_beta = p.scale
+        r = sqrt_beta * (u * np.log(D / q)).sum(1)
+        cost += float((r * r).sum())
+    return cost
+
+
+def _solve(A: np.ndarray, b: np.ndarray, lm: float, ep: float) -> np.ndarray | None:
+    if A.size == 0:
+        return np.zeros(0)
+    A = 0.5 * (A + A.T)
+    A = A + np.diag(ep + lm * np.clip(np.diagonal(A), 0, None))
+    try:
+        L = np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        return None
+    x = np.linalg.solve(L.T, np.linalg.solve(L, b))
+    return x if bool(np.isfinite(x).all()) else None
+
+
+def _gauss_newton_step(problem: _Problem, G: np.ndarray, D: np.ndarray, lm: float):
+    """(pose step (6M,), depth step (N, n) or None) or None for a singular system."""
+    p = problem
+    M = len(p.free)
+    Gji = kernels.relative_poses(G, p.ii, p.jj)
+    var_i, var_j = p.var[p.ii], p.var[p.jj]
+    Hjj, gj, C, bz, B, slot_var = kernels.linearize(Gji, D, p.K, p.h, p.w, p.targets, p.weights, p.params.huber_px,
+                                                    p.edge_start, p.edge_order, p.ii, var_i, var_j,
+                                                    p.params.motion_only)
+    H, g = kernels.assemble_pose_system(Hjj, gj, Gji, var_i, var_j, M)
+    if p.params.motion_only:
+        dxi = _solve(H, g, lm, p.params.ep)
+        return (dxi, None) if dxi is not None else None
+    C = C * (1 + lm) + p.params.depth_damping
+    if p.alpha > 0:
+        ok = p.prior_ok.astype(np.float64)
+        C += p.alpha * ok
+        bz += p.alpha * ok * np.nan_to_num(p.prior - D, nan=0.0)
+    N = D.shape[0]
+    v, gamma, rank1 = np.zeros_like(C), np.zeros(N), p.scale is not None
+    if rank1:  # the scale prior adds a a^T to map k's block: Sherman-Morrison with v = a / diag
+        q, u, sqrt_beta = p.scale
+        a = sqrt_beta * u / D
+        bz -= a * (sqrt_beta * (u * np.log(D / q)).sum(1))[:, None]
+        v = a / C
+        gamma = 1.0 / (1.0 + (a * v).sum(1))
+    Cinv = 1.0 / C
+    if not M:
+        return np.zeros(0), kernels.back_substitute(B, slot_var, np.zeros(0), Cinv, bz, v, gamma, rank1)
+    S, rhs = kernels.schur_complement(H, g, B, slot_var, Cinv, bz, v, gamma, rank1)
+    dxi = _solve(S, rhs, lm, p.params.ep)
+    if dxi is None:
+        return None
+    return dxi, kernels.back_substitute(B, slot_var, dxi, Cinv, bz, v, gamma, rank1)
 
 
 def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor, ii: torch.Tensor,
@@ -134,43 +259,25 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
     prior_weight and scale_weight residuals.
     Never returns NaN: a degenerate or diverging step is rejected and reported.
     """
-    poses = poses.clone()
-    disps = disps.clone()
     N, h, w = disps.shape
-    dt = poses.dtype
-    grid = pixel_grid(h, w, dt, poses.device)
-    targets = targets.to(dt)
-    weights = torch.nan_to_num(weights.to(dt), nan=0.0, posinf=0.0).clamp(min=0)
-    bad = ~torch.isfinite(targets)
-    if bad.any():  # a broken target gets no say instead of poisoning the whole system
-        weights = torch.where(bad, torch.zeros_like(weights), weights)
-        targets = torch.nan_to_num(targets, nan=0.0, posinf=0.0, neginf=0.0)
-    alpha = params.prior_weight if prior is not None else 0.0
-    prior_ok = None
-    if alpha > 0:
-        prior = prior.to(dt)
-        prior_ok = torch.isfinite(prior) & (prior > 0)
-    scale_term = None
-    if scale_prior is not None and params.scale_weight > 0 and not params.motion_only:
-        scale_term = ScalePrior.build(scale_prior.to(dt), log_depth_information(poses, disps, intrinsics, ii, jj,
-                                                                                weights, grid), params.scale_weight)
-    var = torch.full((N,), -1, dtype=torch.long)
-    free = (~fixed).nonzero().flatten()
-    var[free] = torch.arange(len(free))
+    G, D = _np(poses).copy(), _np(disps).reshape(N, h * w).copy()
+    problem = _problem(G, D, h, w, intrinsics, ii, jj, targets, weights, fixed, params, prior, scale_prior)
+    free = problem.free
     M = len(free)
-    report = BAReport(cost_before=_cost(poses, disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha,
-                                        params.huber_px, scale_term),
-                      cost_after=float("nan"), iterations=0)
-    if not torch.isfinite(torch.tensor(report.cost_before)):
+    report = BAReport(cost_before=_cost(problem, G, D), cost_after=float("nan"), iterations=0)
+
+    def out(G_, D_):
+        return (torch.from_numpy(G_).to(poses.dtype), torch.from_numpy(D_.reshape(N, h, w)).to(disps.dtype))
+
+    if not np.isfinite(report.cost_before):
         report.skipped = True
         report.cost_after = report.cost_before
         report.notes.append("non-finite cost at start; BA skipped")
-        return poses, disps, report
+        return (*out(G, D), report)
     lm = params.lm
     cost = report.cost_before
     for _ in range(params.iterations):
-        step = _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid, var, M, params, lm,
-                                  prior, prior_ok, alpha, scale_term)
+        step = _gauss_newton_step(problem, G, D, lm)
         if step is None:
             report.notes.append("singular system; step skipped")
             report.rejected_steps += 1
@@ -178,13 +285,12 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
             continue
         dxi, dd = step
         # Gauss-Newton overshoots far from the optimum: backtrack before giving up.
-        for scale in BACKTRACK:
-            new_poses = poses.clone()
+        for s in BACKTRACK:
+            new_G = G.copy()
             if M:
-                new_poses[free] = se3_exp(scale * dxi.reshape(M, 6)) @ poses[free]
-            new_disps = (disps + scale * dd.reshape(N, h, w)).clamp(MIN_DISP, MAX_DISP) if dd is not None else disps
-            new_cost = _cost(new_poses, new_disps, intrinsics, ii, jj, targets, weights, grid, prior, alpha,
-                             params.huber_px, scale_term)
+                new_G[free] = se3_exp_np(s * dxi.reshape(M, 6)) @ G[free]
+            new_D = np.clip(D + s * dd, MIN_DISP, MAX_DISP) if dd is not None else D
+            new_cost = _cost(problem, new_G, new_D)
             if new_cost == new_cost and new_cost <= cost:
                 break
         report.iterations += 1
@@ -192,161 +298,19 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
             report.rejected_steps += 1
             lm *= 10
             continue
-        poses, disps, cost = new_poses, new_disps, new_cost
+        G, D, cost = new_G, new_D, new_cost
     report.cost_after = cost
-    return poses, disps, report
+    return (*out(G, D), report)
 
 
-def _gauss_newton_step(poses, disps, intrinsics, ii, jj, targets, weights, grid, var, M, params: BAParams, lm,
-                       prior, prior_ok, alpha, scale: ScalePrior | None = None):
-    N, h, w = disps.shape
-    n = h * w
-    E = len(ii)
-    dt = poses.dtype
-    proj = project_edges(poses[ii], poses[jj], disps[ii], intrinsics, grid, jacobians=True, jacobian_i=False)
-    W = (weights * proj.valid[..., None]).reshape(E, n, 2)
-    r = (targets - proj.coords).reshape(E, n, 2)
-    r = torch.where(W > 0, r, torch.zeros_like(r))
-    f = robust_factor(r, params.huber_px)
-    if f is not None:
-        W = W * f
-    Jj = proj.J_j.reshape(E, n, 2, 6)
-    Jd = proj.J_d.reshape(E, n, 2)
-
-    # Per pixel J_i = -J_j Ad(G_ji), so frame i's blocks follow from frame j's per edge:
-    # Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj (half the per-pixel work).
-    Ad = se3_adjoint(poses[jj] @ se3_inv(poses[ii]))  # (E, 6, 6)
-    WJj = W[..., None] * Jj
-    WJt = WJj.reshape(E, 2 * n, 6).transpose(1, 2)
-    Hjj = WJt @ Jj.reshape(E, 2 * n, 6)
-    gj = (WJt @ r.reshape(E, 2 * n, 1))[..., 0]
-    AdT = Ad.transpose(1, 2)
-    Hij = -(AdT @ Hjj)
-    Hii = -(Hij @ Ad)
-    gi = -(AdT @ gj[..., None])[..., 0]
-
-    H_blocks, g = _assemble_pose_system(Hii, Hjj, Hij, gi, gj, var[ii], var[jj], M)
-
-    if params.motion_only:
-        dxi = _solve(_dense(H_blocks, M), g, lm, params.ep)
-        return (dxi, None) if dxi is not None else None
-
-    # Depth (block-diagonal) terms and pose-depth coupling.
-    C = torch.zeros(N, n, dtype=dt).index_add_(0, ii, (W * Jd * Jd).sum(-1))
-    bz = torch.zeros(N, n, dtype=dt).index_add_(0, ii, (W * Jd * r).sum(-1))
-    C = C * (1 + lm) + params.depth_damping
-    if alpha > 0:
-        ok = prior_ok.reshape(N, n).to(dt)
-        C += alpha * ok
-        bz += alpha * ok * torch.nan_to_num(prior.reshape(N, n) - disps.reshape(N, n), nan=0.0)
-    # The scale prior adds a a^T to depth block k (a: its residual's row): with c = 1/diag,
-    # (diag + a a^T)^-1 = diag(c) - gamma v v^T, v = c a, gamma = 1 / (1 + a.v) (Sherman-Morrison).
-    rank1 = None
-    if scale is not None:
-        a = scale.jacobian(disps)
-        bz = bz - a * scale.residual(disps)[:, None]
-        v = a / C
-        rank1 = (v, 1.0 / (1.0 + (a * v).sum(1)))
-    Ej = WJj[:, :, 0] * Jd[:, :, 0, None] + WJj[:, :, 1] * Jd[:, :, 1, None]  # (E, n, 6)
-    del proj, Jj, WJj, WJt  # (E, n, 2, 6) each: freed before the coupling blocks are built
-    Ei = -(Ej @ Ad)
-    Cinv = 1.0 / C
-
-    def solve_depth(b):  # (block of depth maps)^-1 b, per map
-        x = Cinv * b
-        if rank1 is not None:
-            v, gamma = rank1
-            x = x - v * (gamma * (v * b).sum(1))[:, None]
-        return x
-
-    if not M:
-        return torch.zeros(0, dtype=dt), solve_depth(bz)
-    # Pose-depth coupling per depth map k: only the poses of the edges leaving k touch it,
-    # so it is kept as one (n, 6) block per (depth map, free pose) pair ("slot") instead
-    # of a dense (N, n, 6M) array.
-    slot_k, slot_var, B = _coupling_slots(Ei, Ej, ii, var[ii], var[jj], M)
-    # Schur complement S = H - sum_k B_k^T C_k^-1 B_k: per depth map k, its slots side by side
-    # as one (n, 6 S) matrix, so all of k's slot pairs come from one product (gathering two (n, 6)
-    # blocks per pair instead cost more than the rest of the step)
-    S = _subtract_depth_coupling(H_blocks, B, slot_k, slot_var, Cinv, M)
-    if rank1 is not None:  # + gamma_k (B_p^T v_k)(B_q^T v_k)^T for every slot pair (p, q) on map k
-        v, gamma = rank1
-        u = torch.einsum("snd,sn->sd", B, v[slot_k])
-        p, q = (slot_k[:, None] == slot_k[None, :]).nonzero(as_tuple=True)
-        S.index_add_(0, slot_var[p] * M + slot_var[q], gamma[slot_k[p], None, None] * u[p, :, None] * u[q, None, :])
-    rhs = g.reshape(M, 6).index_add(0, slot_var, -torch.einsum("snd,sn->sd", B, solve_depth(bz)[slot_k]))
-    dxi = _solve(_dense(S, M), rhs.reshape(6 * M), lm, params.ep)
-    if dxi is None:
-        return None
-    x = dxi.reshape(M, 6)
-    ex = torch.zeros(N, n, dtype=dt).index_add_(0, slot_k, torch.einsum("snd,sd->sn", B, x[slot_var]))
-    return dxi, solve_depth(bz - ex)
-
-
-def _assemble_pose_system(Hii, Hjj, Hij, gi, gj, vi, vj, M):
-    """Sum the per-edge 6x6 blocks into the pose system, as (M*M, 6, 6) blocks with block
-    (a, b) at a*M + b, and the (6M,) gradient; vi, vj: each edge's free-pose index (-1 for
-    a fixed pose)."""
-    dt = Hii.dtype
-    a_ok, b_ok = vi >= 0, vj >= 0
-    both = a_ok & b_ok
-    keys = torch.cat([vi[a_ok] * (M + 1), vj[b_ok] * (M + 1), vi[both] * M + vj[both], vj[both] * M + vi[both]])
-    blocks = torch.cat([Hii[a_ok], Hjj[b_ok], Hij[both], Hij[both].transpose(1, 2)])
-    H = torch.zeros(M * M, 6, 6, dtype=dt).index_add_(0, keys, blocks)
-    g = torch.zeros(M, 6, dtype=dt).index_add_(0, torch.cat([vi[a_ok], vj[b_ok]]), torch.cat([gi[a_ok], gj[b_ok]]))
-    return H, g.reshape(6 * M)
-
-
-def _dense(blocks: torch.Tensor, M: int) -> torch.Tensor:
-    """(M*M, 6, 6) blocks -> the (6M, 6M) matrix."""
-    return blocks.reshape(M, M, 6, 6).permute(0, 2, 1, 3).reshape(6 * M, 6 * M)
-
-
-def _coupling_slots(Ei, Ej, ii, vi, vj, M):
-    """The pose-depth coupling blocks of every edge (Ei for its source pose, Ej for its
-    target pose, both on the source's depth map), summed per (depth map, free pose):
-    returns each slot's depth map, pose index and (n, 6) block."""
-    # a fixed pose (index -1) gets key -1, a dummy slot dropped at the end: no masked copies of Ei, Ej
-    key_i = torch.where(vi >= 0, ii * M + vi, -1)
-    key_j = torch.where(vj >= 0, ii * M + vj, -1)
-    keys, inverse = torch.unique(torch.cat([key_i, key_j]), return_inverse=True)
-    B = torch.zeros(len(keys), *Ei.shape[1:], dtype=Ei.dtype)
-    B.index_add_(0, inverse[:len(ii)], Ei).index_add_(0, inverse[len(ii):], Ej)
-    if len(keys) and keys[0] < 0:
-        keys, B = keys[1:], B[1:]
-    return keys // M, keys % M, B
-
-
-def _subtract_depth_coupling(H_blocks, B, slot_k, slot_var, Cinv, M):
-    """H_blocks (M*M, 6, 6) minus, for every depth map k, B_k^T diag(Cinv_k) B_k over k's slots
-    (B: (slots, n, 6), grouped by slot_k ascending, as _coupling_slots returns them)."""
-    first = torch.searchsorted(slot_k, slot_k)  # each slot's rank among its depth map's slots
-    rank = torch.arange(len(slot_k)) - first
-    S_max = int(rank.max()) + 1 if len(rank) else 0
-    maps = torch.unique(slot_k)
-    n = B.shape[1]
-    for c in range(0, len(maps), SCHUR_CHUNK):
-        chunk = maps[c:c + SCHUR_CHUNK]
-        mask = (slot_k >= chunk[0]) & (slot_k <= chunk[-1])
-        row = torch.searchsorted(chunk, slot_k[mask])  # the slot's depth map within the chunk
-        X = torch.zeros(len(chunk), n, S_max, 6, dtype=B.dtype)
-        X[row, :, rank[mask]] = B[mask]
-        X = X.reshape(len(chunk), n, 6 * S_max)
-        blocks = ((X * Cinv[chunk][..., None]).transpose(1, 2) @ X).reshape(len(chunk), S_max, 6, S_max, 6)
-        # every (slot p, slot q) pair on the same depth map
-        r, rk, var = row, rank[mask], slot_var[mask]
-        p, q = (r[:, None] == r[None, :]).nonzero(as_tuple=True)
-        H_blocks.index_add_(0, var[p] * M + var[q], -blocks[r[p], rk[p], :, rk[q], :])
-    return H_blocks
-
-
-def _solve(A: torch.Tensor, b: torch.Tensor, lm: float, ep: float) -> torch.Tensor | None:
-    if A.numel() == 0:
-        return torch.zeros(0, dtype=A.dtype)
-    A = 0.5 * (A + A.T)
-    A = A + torch.diag(ep + lm * torch.diagonal(A).clamp(min=0))
-    L, info = torch.linalg.cholesky_ex(A)
-    if int(info) != 0:
-        return None
-    x = torch.cholesky_solve(b[:, None], L)[:, 0]
-    return x if bool(torch.isfinite(x).all()) else None
+def induced_flow_of_edges(G: torch.Tensor, disp: torch.Tensor, K: torch.Tensor, ii: torch.Tensor,
+                          jj: torch.Tensor) -> np.ndarray:
+    """(E, h, w, 2) float32 BA-grid flow the estimate induces on each edge (what the update
+    operator starts from)."""
+    N, h, w = disp.shape
+    ii_n, jj_n = _index(ii), _index(jj)
+    coords = kernels.induced_coords(kernels.relative_poses(_np(G), ii_n, jj_n), _np(disp).reshape(N, h * w), ii_n,
+                                    _np(K).reshape(4), h, w)
+    v, u = np.mgrid[0:h, 0:w]
+    grid = np.stack([u, v], -1).reshape(1, h * w, 2).astype(np.float64)
+    return (coords - grid).reshape(len(ii_n), h, w, 2).astype(np.float32)

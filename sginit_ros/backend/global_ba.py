@@ -11,11 +11,10 @@ from sginit_ros.backend.dba import BAParams, BAReport
 from sginit_ros.backend.scale import path_length, scaled_about_first
 from sginit_ros.config import FrontendConfig
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph, band_pairs
-from sginit_ros.geometry.projective import pixel_grid
 
 
 def refine_globally(graph: KeyframeGraph, operator, cfg: FrontendConfig, K_ba: torch.Tensor,
-                    grid_hw: tuple[int, int], log=None) -> BAReport | None:
+                    log=None) -> BAReport | None:
     """Refine the session's newest global_ba_keyframes in place (the caller holds the map's lock);
     global_ba_rounds rounds, the oldest pose fixed and the path length kept. Returns the last
     round's report, or None when there is nothing to refine. log(str): told of each round."""
@@ -41,7 +40,6 @@ def refine_globally(graph: KeyframeGraph, operator, cfg: FrontendConfig, K_ba: t
     # DROID's backend damping (lm 1e-5, ep 1e-2): the window's ep 0.1 crawls along the weak
     # scale-drift direction of a long graph
     params = BAParams(iterations=cfg.global_ba_iterations, lm=1e-5, ep=1e-2, prior_weight=0.0, huber_px=cfg.huber_px)
-    grid = pixel_grid(*grid_hw)
     report = None
     for n_round in range(cfg.global_ba_rounds):
         if log:
@@ -50,7 +48,7 @@ def refine_globally(graph: KeyframeGraph, operator, cfg: FrontendConfig, K_ba: t
         # round 1 may keep the window's last look at an edge; later rounds start from a
         # better estimate than any look the window took
         reuse_px = cfg.global_ba_reuse_px if n_round == 0 else 0.0
-        G, disp, _, report = ba_round(G, disp, K_ba, ii, jj, grid,
+        G, disp, _, report = ba_round(G, disp, K_ba, ii, jj,
                                       lambda induced: operator.remeasure(images, edges, induced, reuse_px),
                                       fixed, params)
     G, disp = scaled_about_first(G, disp, length_before / max(path_length(G), 1e-12))

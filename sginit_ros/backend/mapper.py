@@ -18,7 +18,6 @@ from sginit_ros.frontend.initializers import Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
 from sginit_ros.frontend.types import Keyframe
 from sginit_ros.geometry.lie import se3_inv, se3_orthonormalize
-from sginit_ros.geometry.projective import pixel_grid
 
 
 @dataclass
@@ -132,14 +131,13 @@ class Mapper:
         pos = {k: n for n, k in enumerate(ids)}
         ii = torch.tensor([pos[i] for i, _ in edges])
         jj = torch.tensor([pos[j] for _, j in edges])
-        grid = pixel_grid(*self.grid_hw)
         new_edges = [n for n, (i, j) in enumerate(edges) if ids[-1] in (i, j)]
         valid_share = 0.0
         # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
         # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
         hint = None if self.initializer.induces_edge_flow else self.graph.chain_flow
         for _ in range(job.rounds):
-            G, disp, tw, _ = ba_round(G, disp, job.K_ba, ii, jj, grid,
+            G, disp, tw, _ = ba_round(G, disp, job.K_ba, ii, jj,
                                       lambda induced: self.operator.targets(job.images, edges, induced, hint),
                                       job.fixed, self.ba_params, job.prior, job.scale_prior)
             if new_edges:

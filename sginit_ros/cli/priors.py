@@ -27,13 +27,16 @@ def _add_train(sub):
     p.add_argument("--intrinsics", type=intrinsics_type, default=None, metavar="FX,FY,CX,CY",
                    help="camera intrinsics of inputs without their own (videos, frame folders without K.txt)")
     p.add_argument("--size", type=size_type, default=(192, 640), help="training HEIGHTxWIDTH (multiples of 32)")
+    p.add_argument("--crop", type=float, default=-1.0, metavar="Y",
+                   help="crop inputs of another aspect ratio to the training size's, rows centred at this fraction "
+                        "of the height (run the engine with the same --crop); -1: resize as they are")
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (0 = no limit)")
     p.add_argument("--batch", type=int, default=4, help="triplets per step and process")
     p.add_argument("--lr-step-epochs", type=int, default=15, help="lr x0.1 after every this many epochs")
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--zero-shot", nargs="+", default=["none"],
-                   help="pseudo-depth folder per input (one file per frame), or none")
+                   help="pseudo-depth folder per input (one file per frame; none for an input without), or none")
     p.add_argument("--zero-shot-kind", default="auto", choices=["auto", "depth", "disparity"],
                    help="what the pseudo-depth files hold (auto: disparity for `sginit zero-shot-sim` folders, else depth)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
@@ -76,7 +79,10 @@ def _cmd_train(args) -> int:
     zero_shot = [] if args.zero_shot == ["none"] else args.zero_shot
     K = args.intrinsics  # (plain floats: the checkpoint stores the config as data)
     intrinsics = None if K is None else [float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2])]
-    cfg = TrainConfig(inputs=args.input, out=args.out, intrinsics=intrinsics, size=args.size, epochs=args.epochs,
+    if not (args.crop == -1 or 0 <= args.crop <= 1):
+        raise DataError(f"--crop must be in [0, 1] or -1, got {args.crop}")
+    cfg = TrainConfig(inputs=args.input, out=args.out, intrinsics=intrinsics, crop_center_y=args.crop,
+                      size=args.size, epochs=args.epochs,
                       max_steps=args.max_steps,
                       batch=args.batch, lr=args.lr, lr_step_epochs=args.lr_step_epochs, zero_shot=zero_shot,
                       zero_shot_kind=args.zero_shot_kind,

@@ -31,6 +31,9 @@ def _add_run(sub):
     p.add_argument("--init", default=None, choices=list(MODE_NAMES), help="initialisation mode (config init.mode)")
     p.add_argument("--priors", default=None, help="priors checkpoint (sginit modes)")
     p.add_argument("--size", type=size_type, default=None, help="working HEIGHTxWIDTH (config frontend.image_*)")
+    p.add_argument("--crop", type=float, default=None, metavar="Y",
+                   help="crop inputs of another aspect ratio to the working one, rows centred at this fraction of the "
+                        "height (config frontend.crop_center_y; the priors' training crop)")
     p.add_argument("--adapt-priors", type=int, default=0, metavar="STEPS",
                    help="first fine-tune the priors self-supervised on this recording for STEPS steps (writes "
                         "OUT/adapted_priors.pt and its CSV log; priors modes only)")
@@ -54,6 +57,8 @@ def _cmd_run(args) -> int:
         overrides["init.priors_path"] = args.priors
     if args.size:
         overrides["frontend.image_height"], overrides["frontend.image_width"] = args.size
+    if args.crop is not None:
+        overrides["frontend.crop_center_y"] = args.crop
     if args.global_ba:
         overrides.update(GLOBAL_BA_PROFILES[args.global_ba])
     cfg = from_flat(overrides, base=cfg)

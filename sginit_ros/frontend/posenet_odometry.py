@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sginit_ros.data.frame import Frame, resize_frame
+from sginit_ros.data.frame import Frame, fit_frame
 from sginit_ros.frontend.types import Status, Trajectory, TrackResult
 
 
@@ -13,9 +13,10 @@ class PoseNetOdometry:
     background_mapping = False  # (nothing to map)
     has_pending = False
 
-    def __init__(self, priors, size: tuple[int, int]):
+    def __init__(self, priors, size: tuple[int, int], crop_center_y: float = -1.0):
         self.priors = priors
         self.size = tuple(size)
+        self.crop_center_y = crop_center_y
         self.reset()
 
     def reset(self) -> None:
@@ -27,7 +28,7 @@ class PoseNetOdometry:
         self.lost_count = 0
 
     def track(self, frame: Frame) -> TrackResult:
-        image = resize_frame(frame, self.size).image
+        image = fit_frame(frame, self.size, self.crop_center_y).image
         if self._prev is not None:
             self._pose = self._pose @ self.priors.relative_pose(self._prev, image)[0].cpu().numpy()
         self._prev = image

@@ -26,7 +26,7 @@ from sginit_ros.backend.global_ba import refine_globally
 from sginit_ros.backend.mapper import Mapper
 from sginit_ros.backend.scale import ScaleKeeper
 from sginit_ros.config import FrontendConfig
-from sginit_ros.data.frame import Frame, resize_frame
+from sginit_ros.data.frame import Frame, fit_frame
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
 from sginit_ros.frontend.motion_filter import Motion, MotionFilter
@@ -129,7 +129,7 @@ class VisualOdometry:
             return None
         self.map_pending()
         with self._lock:
-            return refine_globally(self.graph, self.operator, self.cfg, self.K_ba, self.grid_hw, log)
+            return refine_globally(self.graph, self.operator, self.cfg, self.K_ba, log)
 
     # ------------------------------------------------------------------ queries (the ROS outputs')
     def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]:
@@ -167,7 +167,7 @@ class VisualOdometry:
     def _track_frame(self, frame: Frame) -> tuple[TrackResult, Keyframe | None]:
         """The frontend half of track(): camera, motion filter, keyframe decision, the frame's
         pose; returns the result and the new keyframe (None for a non-keyframe)."""
-        frame = resize_frame(frame, self.size)
+        frame = fit_frame(frame, self.size, self.cfg.crop_center_y)
         notes = self._update_camera(frame.K)
         image = frame.image if frame.image.ndim == 2 else cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
         image = np.ascontiguousarray(image)

@@ -14,6 +14,7 @@ from sginit_ros.cpu_info import cpu_has_native_bf16
 from sginit_ros.priors.checkpoint import PriorsCheckpoint, load_checkpoint
 from sginit_ros.priors.depth_net import sigmoid_to_inv_depth
 from sginit_ros.priors.pose_net import vector_to_transform
+from sginit_ros.priors.runtime import RUNTIMES, OnnxRuntimeRunner, TorchRunner
 from sginit_ros.priors.state_file import PriorsError
 
 
@@ -50,24 +51,37 @@ def images_to_tensor(images) -> torch.Tensor:
 
 class Priors:
     """precision: the networks' arithmetic (config.PRIORS_PRECISIONS); inputs and inverse depths
-    stay float32, and the pose vector becomes its matrix in float64. channels_last: the networks'
-    memory layout (the same numbers; bench/priors_speed.py compares the two)."""
+    stay float32, and the pose vector becomes its matrix in float64. channels_last: the torch
+    networks' memory layout (the same numbers). runtime: where they run (priors/runtime.py):
+    torch, or onnxruntime (CPU, fp32), exported from this checkpoint's networks."""
 
     def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32",
-                 channels_last: bool = True):
+                 channels_last: bool = True, runtime: str = "torch"):
         self.device = resolve_device(device)
         self.dtype = resolve_precision(precision, self.device)
         self.meta = checkpoint.meta
+        if runtime not in RUNTIMES:
+            raise PriorsError(f"priors runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+        if runtime == "onnxruntime" and (self.device.type != "cpu" or self.dtype != torch.float32):
+            raise PriorsError("the onnxruntime priors runtime runs fp32 on the CPU; use torch for "
+                              f"{self.device.type} / {self.dtype}")
         # Copies (Module.to converts in place: the caller's checkpoint stays as it is), by default in
         # channels-last layout: oneDNN's convolutions run faster on it (bench/priors_speed.py)
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.depth_net, self.pose_net = (
             copy.deepcopy(net).to(self.device, self.dtype, memory_format=self.memory_format).eval()
             for net in (checkpoint.depth_net, checkpoint.pose_net))
+        self.runner = OnnxRuntimeRunner(self.depth_net, self.pose_net, self.size) if runtime == "onnxruntime" \
+            else TorchRunner(self.depth_net, self.pose_net, self.dtype, self.memory_format)
 
     @classmethod
-    def from_file(cls, path: str | Path, device: str = "cpu", precision: str = "fp32") -> "Priors":
-        return cls(load_checkpoint(path), device, precision)
+    def from_file(cls, path: str | Path, device: str = "cpu", precision: str = "fp32",
+                  runtime: str = "torch") -> "Priors":
+        return cls(load_checkpoint(path), device, precision, runtime=runtime)
+
+    @property
+    def runtime(self) -> str:
+        return self.runner.name
 
     @property
     def size(self) -> tuple[int, int]:
@@ -83,15 +97,12 @@ class Priors:
             x = F.interpolate(x, size=self.size, mode="bilinear", align_corners=False, antialias=True)
         return x
 
-    def _net_input(self, x: torch.Tensor) -> torch.Tensor:
-        return x.to(self.dtype, memory_format=self.memory_format)
-
     @torch.inference_mode()
     def inv_depth(self, images, size: tuple[int, int] | None = None) -> torch.Tensor:
         """B×1×H×W inverse depth (at the input size unless `size` is given), prior's scale."""
         x_in = images_to_tensor(images)
         out_size = tuple(size) if size else tuple(x_in.shape[-2:])
-        sig = self.depth_net(self._net_input(self.prepare(x_in)))[0].float()
+        sig = self.runner.depth_sigmoid(self.prepare(x_in))
         inv = sigmoid_to_inv_depth(sig, self.meta.min_depth, self.meta.max_depth)
         if tuple(inv.shape[-2:]) != out_size:
             # resampling depth (not inverse depth) keeps far structure from being smeared
@@ -101,7 +112,7 @@ class Priors:
     @torch.inference_mode()
     def relative_pose(self, img_a, img_b) -> torch.Tensor:
         """B×4×4 T_a_b: the pose of frame b in frame a's camera coordinates."""
-        vec = self.pose_net.vector(self._net_input(self.prepare(img_a)), self._net_input(self.prepare(img_b)))
+        vec = self.runner.pose_vector(self.prepare(img_a), self.prepare(img_b))
         T_b_a = vector_to_transform(vec.double(), self.pose_net.pose_format)
         return torch.linalg.inv(T_b_a)
 

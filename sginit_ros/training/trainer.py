@@ -34,6 +34,7 @@ PROGRESS_EVERY = 50  # steps between progress lines when there is no terminal fo
 class TrainConfig:
     inputs: list[str] = field(default_factory=list)
     intrinsics: list[float] | None = None  # fx, fy, cx, cy for inputs without their own (videos, K-less folders)
+    crop_center_y: float = -1.0  # as frontend.crop_center_y: crop other aspect ratios to the training size's
     out: str = "priors.pt"
     size: tuple[int, int] = (192, 640)
     epochs: int = 20
@@ -117,7 +118,12 @@ class PriorsModel(nn.Module):
             smooth = smooth + cfg.smoothness / (2 ** s) * edge_aware_smoothness(sig, small) / len(SCALES)
         out = {"photo": photo, "smooth": smooth, "automasked": masked}
         total = photo + smooth
-        if pseudo is not None and not cfg.freeze_depth:  # the guidance only shapes the depth
+        # the guidance only shapes the depth, and only of the samples that have some (a batch may mix
+        # guided recordings with real video; a sample without any would give 0/0 gradients)
+        guided = (pseudo > 0).flatten(1).any(1) if pseudo is not None and not cfg.freeze_depth else None
+        if guided is not None and bool(guided.any()):
+            if not bool(guided.all()):
+                depth0, pseudo, K = depth0[guided], pseudo[guided], K[guided]
             valid = pseudo > 0
             out["normal"] = normal_loss(depth0, pseudo.clamp(min=1e-3), valid, K)
             out["rank"] = ranking_loss(depth0, pseudo, valid)
@@ -125,6 +131,10 @@ class PriorsModel(nn.Module):
             if cfg.si_weight > 0:
                 out["si_log"] = scale_invariant_log_loss(depth0, pseudo, valid)
                 total = total + cfg.si_weight * out["si_log"]
+        elif guided is not None:  # (the same columns in the log either way)
+            out["normal"] = out["rank"] = photo * 0
+            if cfg.si_weight > 0:
+                out["si_log"] = photo * 0
         if rotations is not None and cfg.rotation_weight > 0:
             out["rotation"] = rotation_loss(torch.stack([T_tgt_prev[:, :3, :3], T_nxt_tgt[:, :3, :3]], 1),
                                             *rotations)
@@ -223,7 +233,7 @@ def train(cfg: TrainConfig, log=print, sources: list | None = None) -> dict:
     torch.manual_seed(cfg.seed)
     K = intrinsics_matrix(*cfg.intrinsics) if cfg.intrinsics else None
     sequences = [load_sequence(spec, cfg.size, cfg.zero_shot[i] if cfg.zero_shot else None, cfg.zero_shot_kind,
-                               rotations=cfg.rotation_weight > 0, intrinsics=K)
+                               rotations=cfg.rotation_weight > 0, intrinsics=K, crop_center_y=cfg.crop_center_y)
                  for i, spec in enumerate(sources if sources is not None else cfg.inputs)]
     dataset = TripletDataset(sequences)
     ckpt, epoch0, step, opt_state = _initial_checkpoint(cfg)

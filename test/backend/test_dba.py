@@ -115,22 +115,18 @@ def test_huber_loss_resists_confident_outliers_that_least_squares_follows():
     assert huber < 0.25 * least_squares, (least_squares, huber)
 
 
-def test_the_schur_complement_in_chunks_sums_the_same(monkeypatch):
-    """A global BA assembles its Schur complement in chunks of depth maps (bounded memory);
-    the result must be the one-step assembly's, bit for bit (index_add_ keeps source order)."""
-    from sginit_ros.backend import dba
-
+def test_the_result_does_not_depend_on_the_order_of_the_edges():
+    """The step is reduced per depth map in map order, whatever order the caller lists the edges in."""
     K, G, disp, ii, jj, targets, weights = _scene(N=7)
     g = torch.Generator().manual_seed(1)
     G0 = G.clone()
     G0[1:] = se3_exp(torch.randn(6, 6, dtype=D, generator=g) * 0.03) @ G[1:]
     fixed = torch.tensor([True] + [False] * 6)
-    results = {}
-    for chunk in (100000, 2):
-        monkeypatch.setattr(dba, "SCHUR_CHUNK", chunk)
-        results[chunk] = dense_ba(G0, disp * 1.2, K, ii, jj, targets, weights, fixed, BAParams(iterations=3))
-    assert torch.equal(results[2][0], results[100000][0]) and torch.equal(results[2][1], results[100000][1])
-    assert not torch.equal(results[2][0], G0)  # (it moved)
+    perm = torch.randperm(len(ii), generator=g)
+    a = dense_ba(G0, disp * 1.2, K, ii, jj, targets, weights, fixed, BAParams(iterations=3))
+    b = dense_ba(G0, disp * 1.2, K, ii[perm], jj[perm], targets[perm], weights[perm], fixed, BAParams(iterations=3))
+    assert torch.allclose(a[0], b[0], atol=1e-12) and torch.allclose(a[1], b[1], rtol=1e-11)
+    assert not torch.equal(a[0], G0)  # (it moved)
 
 
 @pytest.mark.parametrize("scale_weight", [0.0, 2.0])
@@ -139,7 +135,6 @@ def test_a_gauss_newton_step_solves_the_full_normal_equations(scale_weight):
     the whole (6M + N h w) system, built here from project_edges' per-pixel Jacobians; with the
     depth-scale prior, each map's residual row is one more row of that system."""
     from sginit_ros.backend import dba
-    from sginit_ros.geometry.projective import pixel_grid
 
     N, h, w = 5, 6, 10
     K, G, disp, ii, jj, targets, weights = _scene(N=N, h=h, w=w)
@@ -158,8 +153,10 @@ def test_a_gauss_newton_step_solves_the_full_normal_equations(scale_weight):
     q[2] = float("nan")  # (a map without one)
     info = dba.log_depth_information(G0, d0, K, ii, jj, weights)
     scale = dba.ScalePrior.build(q, info, scale_weight) if scale_weight > 0 else None
-    dxi, dd = dba._gauss_newton_step(G0, d0, K, ii, jj, targets, weights, pixel_grid(h, w), var, M, params, 0.0,
-                                     None, None, 0.0, scale)
+    G_n, d_n = G0.numpy().copy(), d0.reshape(N, n).numpy().copy()
+    problem = dba._problem(G_n, d_n, h, w, K, ii, jj, targets, weights, fixed, params,
+                           scale_prior=q if scale_weight > 0 else None)
+    dxi, dd = (torch.from_numpy(x) for x in dba._gauss_newton_step(problem, G_n, d_n, 0.0))
 
     proj = project_edges(G0[ii], G0[jj], d0[ii], K, jacobians=True)
     J = torch.zeros(len(ii), n, 2, 6 * M + N * n, dtype=D)

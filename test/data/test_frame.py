@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sginit_ros.data.frame import Frame, resize_frame
+from sginit_ros.data.frame import Frame, crop_box, fit_frame, resize_frame
 from sginit_ros.geometry.camera import kitti_like_intrinsics, parse_size, scale_intrinsics
 
 
@@ -25,6 +25,25 @@ def test_resize_scales_K_so_points_land_on_the_same_content():
     assert abs((xs * w).sum() / w.sum() - us) < 0.3 + abs(int(u) - u) / 2
     assert abs((ys * w).sum() / w.sum() - vs) < 0.3 + abs(int(v) - v) / 2
     assert small.K[0, 0] == pytest.approx(K[0, 0] / 2)
+
+
+def test_cropping_to_the_working_aspect_keeps_points_on_their_content():
+    K = np.array([[497.0, 0, 323.1], [0, 497.0, 247.1], [0, 0, 1]])  # a 4:3 camera (malaga07's)
+    img = np.zeros((480, 640), np.uint8)
+    point = np.array([0.8, 0.15, 6.0])
+    u, v = _project(K, point)
+    cv2.rectangle(img, (int(u) - 6, int(v) - 6), (int(u) + 6, int(v) + 6), 255, -1)
+    frame = Frame(img, 0, K, 0)
+    assert crop_box((480, 640), (96, 320), 0.64) == (211, 0, 192, 640)  # a 640x192 band, not a squash
+    assert crop_box((370, 1400), (192, 640), 0.5) == (0, 83, 370, 1233)  # wider: centred columns
+    fitted = fit_frame(frame, (96, 320), 0.64)
+    us, vs = _project(fitted.K, point)
+    ys, xs = np.nonzero(fitted.image > 0)
+    w = fitted.image[ys, xs].astype(float)
+    assert abs((xs * w).sum() / w.sum() - us) < 0.5 and abs((ys * w).sum() / w.sum() - vs) < 0.5
+    assert fitted.K[0, 0] == pytest.approx(fitted.K[1, 1])  # nothing squashed
+    assert fit_frame(frame, (96, 320)).K[0, 0] != pytest.approx(fit_frame(frame, (96, 320)).K[1, 1])  # (the default)
+    assert crop_box((96, 320), (96, 320), 0.3) == (0, 0, 96, 320)
 
 
 def test_scale_intrinsics_identity_and_inverse():

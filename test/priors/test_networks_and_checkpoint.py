@@ -150,11 +150,28 @@ def test_priors_run_channels_last_copies_with_the_checkpoints_outputs(checkpoint
     lo, hi = 1 / checkpoint.meta.max_depth, 1 / checkpoint.meta.min_depth
     assert torch.allclose(inv, lo + (hi - lo) * sig, rtol=1e-4, atol=1e-6)
     with torch.inference_mode():
-        assert torch.allclose(priors.pose_net.vector(priors._net_input(frames[:1]), priors._net_input(frames[1:])),
-                              vec, rtol=1e-4, atol=1e-6)
+        assert torch.allclose(priors.runner.pose_vector(frames[:1], frames[1:]), vec, rtol=1e-4, atol=1e-6)
     plain = Priors(checkpoint, precision="fp32", channels_last=False)  # (bench/priors_speed.py's baseline)
     assert plain.depth_net.encoder.encoder.conv1.weight.is_contiguous()
     assert torch.allclose(plain.inv_depth(frames[:1]), inv, rtol=1e-4, atol=1e-6)
+
+
+def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
+    """The ONNX graphs are exported from the loaded networks: the same inverse depth and pose
+    as torch's fp32 to float rounding, for single frames and batches."""
+    frames = torch.rand(3, 3, *SIZE)
+    torch_priors = Priors(checkpoint, precision="fp32")
+    onnx_priors = Priors(checkpoint, precision="fp32", runtime="onnxruntime")
+    assert (torch_priors.runtime, onnx_priors.runtime) == ("torch", "onnxruntime")
+    for images in (frames[:1], frames):
+        a, b = torch_priors.inv_depth(images), onnx_priors.inv_depth(images)
+        assert a.shape == b.shape and float(((a - b).abs() / a).max()) < 1e-4
+    Ta, Tb = torch_priors.relative_pose(frames[:2], frames[1:]), onnx_priors.relative_pose(frames[:2], frames[1:])
+    assert Tb.dtype == torch.float64 and torch.allclose(Ta, Tb, atol=1e-5)
+    with pytest.raises(PriorsError, match="fp32 on the CPU"):
+        Priors(checkpoint, precision="bf16", runtime="onnxruntime")
+    with pytest.raises(PriorsError, match="runtime must be one of"):
+        Priors(checkpoint, runtime="tensorrt")
 
 
 def _monodepth2_layout(ckpt, folder):

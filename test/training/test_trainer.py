@@ -160,3 +160,20 @@ def test_train_reads_a_frame_folder_with_the_intrinsics_given(tiny_synth, tmp_pa
                  f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"]) == 0
     ckpt = load_checkpoint(tmp_path / "p.pt")
     assert ckpt.meta.step == 1 and ckpt.meta.train_config["intrinsics"] == [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+
+
+def test_guided_and_unguided_recordings_train_together(tiny_synth, tmp_path):
+    """A real recording has no pseudo-depth: its samples get no guidance loss (and no 0/0 gradients)
+    while the guided recording's do, batch by batch."""
+    from sginit_ros.data.kitti import KittiOdometry
+
+    zs = tmp_path / "zs"
+    write_simulated(KittiOdometry(tiny_synth), zs, seed=1)
+    cfg = TrainConfig(inputs=[str(tiny_synth), str(tiny_synth)], zero_shot=[str(zs), "none"], out=str(tmp_path / "m.pt"),
+                      size=(64, 192), epochs=1, max_steps=6, batch=2, jitter=False, si_weight=0.5, seed=0)
+    summary = train(cfg, log=lambda m: None)
+    rows = list(csv.DictReader(open(tmp_path / "m.csv")))
+    assert summary["steps"] == 6 and all(np.isfinite(float(r["loss"])) for r in rows)
+    assert {"normal", "rank", "si_log"} <= set(rows[0])
+    # some batches hold guided samples and some none: the guidance term is there only where it can be
+    assert any(float(r["rank"]) > 0 for r in rows) and any(float(r["rank"]) == 0 for r in rows)
