@@ -63,6 +63,8 @@ vo_node:
       depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (0 = off)
       depth_scale_weight: 0.0  # beta of the DBA's depth-scale prior: holds each keyframe's depth at the priors' scale (0 = off)
       scale_anchor_gain: -1.0  # 0-1: each window BA's map is rescaled by this power of its scale drift against DepthNet's (0 = off; -1 = auto: 0.05 for sginit, else 0)
+      covariance_flow_sigma_px: 1.0  # flow noise per unit confidence (BA px): scales the pose covariance
+      covariance_scale_sigma: 0.02   # relative scale uncertainty of each keyframe step
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (sginit modes)
@@ -72,3 +74,7 @@ vo_node:
       path_max_length: 1024
       trajectory_dir: trajectories
       publish_depth: true
+    foxglove:                # a live view for Foxglove (ws://HOST:PORT)
+      enabled: false
+      host: 127.0.0.1        # loopback only; 0.0.0.0 to serve other machines
+      port: 8765

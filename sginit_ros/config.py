@@ -95,18 +95,24 @@ class FrontendConfig:
     # warm-up's ratio to DepthNet, not its shape (0 = off)
     scale_anchor_gain: float = -1.0  # -1 = auto (the init mode's); 0-1: after each window BA, rescale the window by
     # this power of its scale drift against DepthNet (backend/scale.py)
+    covariance_flow_sigma_px: float = 1.0  # the flow's noise per unit confidence (BA-grid px): scales the
+    # BA's inverse information into the published pose covariance (frontend/covariance.py)
+    covariance_scale_sigma: float = 0.02  # a keyframe step's relative scale uncertainty, added along the step
 
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
 PRIORS_PRECISIONS = ("auto", "fp32", "bf16")  # the priors networks' arithmetic (sginit_ros.priors.api)
 PRIORS_RUNTIMES = ("auto", "torch", "onnxruntime")  # where they run (sginit_ros.priors.runtime)
 
-# `sginit run --global-ba PROFILE`: the frontend settings it stands for (full: the configured rounds,
-# every edge measured afresh; fast: one round that keeps the window's flow where the estimate barely moved)
+# `sginit run --global-ba PROFILE`: the frontend settings it stands for (none: the window's result; full: the
+# configured rounds, every edge measured afresh; fast: one round that keeps the window's flow where the estimate
+# barely moved, most of full's gain for a fraction of its time)
 GLOBAL_BA_PROFILES = {
+    "none": {"frontend.final_global_ba": False},
     "full": {"frontend.final_global_ba": True},
     "fast": {"frontend.final_global_ba": True, "frontend.global_ba_rounds": 1, "frontend.global_ba_reuse_px": 0.5},
 }
+DEFAULT_GLOBAL_BA = "fast"  # what `sginit run` and the demo finish with unless told otherwise
 
 
 @dataclass
@@ -126,6 +132,13 @@ class OutputConfig:
 
 
 @dataclass
+class FoxgloveConfig:
+    enabled: bool = False  # vo_node serves a live view over the Foxglove WebSocket protocol (sginit_ros/viewer.py)
+    host: str = "127.0.0.1"  # loopback only by default; 0.0.0.0 serves every interface
+    port: int = 8765
+
+
+@dataclass
 class SginitConfig:
     device: str = "cpu"  # cpu | cuda | cuda:N
     engine_threads: int = 0  # torch CPU threads of the engine; 0 = auto: torch's default for batch runs, 1 in
@@ -140,6 +153,7 @@ class SginitConfig:
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
     init: InitConfig = field(default_factory=InitConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
 
     def validate(self) -> "SginitConfig":
         """Range checks that types alone cannot express."""
@@ -162,7 +176,8 @@ class SginitConfig:
                               f"got {fe.motion_filter_preset!r}")
         if not (fe.crop_center_y == -1 or 0 <= fe.crop_center_y <= 1):  # also rejects NaN
             raise ConfigError(f"frontend.crop_center_y must be in [0, 1] or -1 (no crop), got {fe.crop_center_y}")
-        for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px"):
+        for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px",
+                     "covariance_flow_sigma_px", "covariance_scale_sigma"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
         if not (0 <= fe.scale_anchor_gain <= 1 or fe.scale_anchor_gain == -1):  # also rejects NaN
@@ -195,6 +210,8 @@ class SginitConfig:
             raise ConfigError(f"engine_threads must be >= 0 (0 = auto), got {self.engine_threads}")
         if not self.input.max_stamp_jump_s >= 0:
             raise ConfigError(f"input.max_stamp_jump_s must be >= 0, got {self.input.max_stamp_jump_s}")
+        if not 0 <= self.foxglove.port <= 65535:
+            raise ConfigError(f"foxglove.port must be a TCP port (0-65535), got {self.foxglove.port}")
         if self.input.queue_size < 1:
             raise ConfigError(f"input.queue_size must be >= 1, got {self.input.queue_size}")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
@@ -255,6 +272,18 @@ def _coerce(name: str, value: Any, hint: Any) -> Any:
             return value
         raise ConfigError(f"{name}: expected a string, got {value!r}")
     raise ConfigError(f"{name}: unsupported type {hint!r}")  # pragma: no cover
+
+
+def with_global_ba(cfg: "SginitConfig", profile: str | None) -> "SginitConfig":
+    """cfg finishing with a global-BA profile; None: DEFAULT_GLOBAL_BA, unless cfg asks for a final
+    global BA of its own."""
+    if profile is None:
+        if cfg.frontend.final_global_ba:
+            return cfg
+        profile = DEFAULT_GLOBAL_BA
+    if profile not in GLOBAL_BA_PROFILES:
+        raise ConfigError(f"global BA profile must be one of {', '.join(GLOBAL_BA_PROFILES)}, got {profile!r}")
+    return from_flat(GLOBAL_BA_PROFILES[profile], base=cfg)
 
 
 def set_value(cfg: Any, dotted: str, value: Any) -> None:

@@ -10,6 +10,8 @@ bag of each run's outputs (Odometry, Path, keyframe depth, ground truth).
 """
 from __future__ import annotations
 
+import json
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -98,14 +100,15 @@ def _write_preview(folder: KittiOdometry, out: Path) -> Path:
 
 
 def _run_vo(run: Path, progress_factory, frames: int, mode: str) -> dict:
-    from sginit_ros.config import SginitConfig, from_flat
+    from sginit_ros.config import SginitConfig, from_flat, with_global_ba
     from sginit_ros.pipeline import run_pipeline
     from sginit_ros.results import explicit_folder
 
-    cfg = from_flat({"init.mode": mode, "init.priors_path": str(DEMO_PRIORS) if mode != "default" else ""},
-                    base=SginitConfig())
+    cfg = with_global_ba(from_flat({"init.mode": mode, "init.priors_path": str(DEMO_PRIORS) if mode != "default"
+                                    else ""}, base=SginitConfig()), None)  # (as `sginit run` finishes)
     with progress_factory(frames, f"vo ({mode})") as step, BagSource(run / "drive_bag") as bag:
-        return run_pipeline(bag, explicit_folder(run / f"vo_{mode}"), cfg, progress=step)
+        return run_pipeline(bag, explicit_folder(run / f"vo_{mode}"), cfg, progress=step,
+                            log=lambda m: print(m, file=sys.stderr))
 
 
 def _outputs_of(run_dir: Path) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
@@ -151,12 +154,31 @@ def _write_depth_png(folder: KittiOdometry, run: Path, outputs: dict) -> Path:
 
 
 def _table(runs: dict) -> str:
-    rows = ["| init | ATE (m) | ATE-dagger (m) | keyframes | fps |", "|---|---|---|---|---|"]
+    rows = ["| init | ATE (m) | ATE-dagger (m) | keyframes | frames/s |", "|---|---|---|---|---|"]
     for mode, r in runs.items():
         m = r.get("metrics", {})
         rows.append(f"| {mode} | {m.get('ate', float('nan')):.3f} | {m.get('ate_sim3', float('nan')):.3f} | "
-                    f"{r['keyframes']} | {r['fps']} |")
+                    f"{r['keyframes']} | {r['fps_end_to_end']} |")
     return "\n".join(rows)
+
+
+def report(summary: dict) -> str:
+    """What a person reads at the end of `sginit demo` (the whole summary is summary.json)."""
+    d, rt, ph = summary["drive"], summary["bag_round_trip"], summary["ground_truth_photometric_check"]
+    lines = [f"sginit demo: {d['preset']} drive (seed {d['seed']}), {d['frames']} frames, {d['path_length_m']:.1f} m",
+             f"  bag round trip: {'ok' if rt['ok'] else 'FAILED'} ({rt['frames']} frames, largest pixel difference "
+             f"{rt['max_pixel_difference']})",
+             f"  ground truth photometric check: {ph['gt_pose_error_grey']} grey levels "
+             f"(a pose 1 degree off: {ph['perturbed_1deg_error_grey']})", "",
+             "ATE: scale-aligned; ATE-dagger: Sim(3)-aligned; frames/s end to end (final global BA included)",
+             summary["ate_table"], "",
+             f"figures:  {summary['trajectories_png']}", f"          {summary['depth_png']}",
+             f"          {summary['preview_png']}", f"outputs:  {summary['output']} (TUM/KITTI files and a results "
+             "bag per run, which Foxglove opens as it is)", f"summary:  {summary['summary_json']}",
+             f"took {summary['seconds']} s"]
+    if summary.get("note"):
+        lines.insert(1, f"  note: {summary['note']}")
+    return "\n".join(lines)
 
 
 def run_demo(run: Path, frames: int = 60, progress_factory=None) -> dict:
@@ -192,7 +214,7 @@ def run_demo(run: Path, frames: int = 60, progress_factory=None) -> dict:
     plot_trajectories(run / "trajectories.png", {f"{m} (ATE† {ate[m]:.2f} m)": outputs[m][1] for m in modes},
                       folder.gt_poses, f"{DEMO_PRESET} seed {DEMO_SEED}: estimates vs ground truth")
     depth_png = _write_depth_png(folder, run, outputs)
-    return {
+    summary = {
         "output": str(run),
         "drive": {"preset": DEMO_PRESET, "seed": DEMO_SEED, "frames": frames,
                   "path_length_m": synth["path_length_m"], "render_fps": round(frames / t_render, 2)},
@@ -207,4 +229,7 @@ def run_demo(run: Path, frames: int = 60, progress_factory=None) -> dict:
         "ate_table": table,
         "seconds": round(time.perf_counter() - t0, 1),
         "note": None if DEMO_PRIORS.is_file() else f"no demo priors at {DEMO_PRIORS}: default initialisation only",
+        "summary_json": str(run / "summary.json"),
     }
+    (run / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

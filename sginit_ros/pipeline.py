@@ -21,9 +21,10 @@ from sginit_ros.engine import build_vo, set_engine_threads
 from sginit_ros.modes import init_mode, resolve_auto
 
 
-def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None):
+def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None, view=None):
     """Every frame of source through the engine (built from cfg unless given), then the final
-    global BA when configured; returns the engine, the trajectory, timing and status counts."""
+    global BA when configured; returns the engine, the trajectory, timing and status counts.
+    view: a FoxgloveView shown each frame (untimed)."""
     vo = vo or build_vo(cfg)  # a bad mode or checkpoint fails here, before any frame
     frame_ms = []
     statuses = {}
@@ -34,6 +35,8 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None):
         statuses[result.status.value] = statuses.get(result.status.value, 0) + 1
         if progress:
             progress(frame.index)
+        if view is not None:
+            show(view, vo, frame, result)
     t = time.perf_counter()
     vo.refine_globally(log)  # a no-op unless frontend.final_global_ba
     trajectory = vo.finish()
@@ -51,11 +54,21 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None):
     return vo, trajectory, timing, statuses
 
 
+def show(view, vo, frame, result) -> None:
+    """One result in the live view: the frame, and on a keyframe the path and its depth."""
+    from sginit_ros.data.ros_types import depth_from_inv_depth
+
+    view.frame(frame.stamp_ns, frame.image, result.T_world_cam, "camera")
+    if result.is_keyframe:
+        depth = None if result.inv_depth is None else depth_from_inv_depth(result.inv_depth)
+        view.keyframes(frame.stamp_ns, vo.keyframe_history(1024), depth, "camera")
+
+
 def run_pipeline(source, output: Path | Callable[[], Path], cfg: SginitConfig, progress=None, adapt_steps: int = 0,
-                 log=print) -> dict:
+                 log=None, view=None) -> dict:
     """Everything `sginit run` writes, into the folder `output` (or the one output() makes, after
     the engine is built: a bad mode or checkpoint leaves no folder behind). adapt_steps > 0:
-    first fine-tune the priors on this recording (priors modes only)."""
+    first fine-tune the priors on this recording (priors modes only). log(str): told of the long steps."""
     if adapt_steps and not init_mode(cfg.init.mode).needs_priors:
         raise DataError(f"--adapt-priors needs a priors mode, not init mode {cfg.init.mode!r}")
     cfg = resolve_auto(cfg)
@@ -66,12 +79,12 @@ def run_pipeline(source, output: Path | Callable[[], Path], cfg: SginitConfig, p
         from sginit_ros.training.adapt import adapt_priors
 
         adaptation = adapt_priors(source, cfg.init.priors_path, out / "adapted_priors.pt", adapt_steps,
-                                  cfg.device, log=log)
+                                  cfg.device, log=log or (lambda _m: None))
         cfg = replace(cfg, init=replace(cfg.init, priors_path=str(out / "adapted_priors.pt")))
         vo = build_vo(cfg)
     (out / "config.yaml").write_text(dump_yaml(cfg))
     set_engine_threads(cfg)
-    vo, traj, timing, statuses = run_vo(source, cfg, progress, vo, log=log)
+    vo, traj, timing, statuses = run_vo(source, cfg, progress, vo, log=log, view=view)
     if adaptation:
         timing["adapt_seconds"] = adaptation["adapt_seconds"]
     write_trajectory(out / "trajectory_tum.txt", out / "trajectory_kitti.txt", traj.stamps_ns, traj.T_world_cam)

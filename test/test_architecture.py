@@ -13,7 +13,8 @@ LAYERS = [
     ("sginit_ros.eval", "sginit_ros.priors"),
     ("sginit_ros.training",),
     ("sginit_ros.frontend", "sginit_ros.backend"),
-    ("sginit_ros.engine", "sginit_ros.pipeline", "sginit_ros.results", "sginit_ros.demo", "sginit_ros.ablation"),
+    ("sginit_ros.engine", "sginit_ros.pipeline", "sginit_ros.results", "sginit_ros.demo", "sginit_ros.ablation",
+     "sginit_ros.viewer"),
     ("sginit_ros.cli", "sginit_ros.ros"),
 ]
 ROS_ONLY = ("rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_msgs", "std_srvs", "diagnostic_msgs",

@@ -100,6 +100,12 @@ def test_run_profiles_and_refusals(synth_dir, tmp_path, capsys):
 
     out, _ = synth_dir
     args = ["run", "--input", str(out), "--size", "96x320"]
+    assert main([*args, "--out", str(tmp_path / "default")]) == 0  # finishes with the fast global BA
+    written = (tmp_path / "default" / "config.yaml").read_text()
+    assert "final_global_ba: true" in written and "global_ba_rounds: 1" in written
+    assert main([*args, "--out", str(tmp_path / "window"), "--no-global-ba"]) == 0
+    assert "final_global_ba: false" in (tmp_path / "window" / "config.yaml").read_text()
+    capsys.readouterr()
     assert main([*args, "--out", str(tmp_path / "gba"), "--global-ba"]) == 0
     assert "final global BA" in capsys.readouterr().err
     assert "final_global_ba: true" in (tmp_path / "gba" / "config.yaml").read_text()
@@ -126,7 +132,12 @@ def test_demo_writes_its_outputs(venv_bin, tmp_path):
     out = subprocess.run([str(venv_bin / "sginit"), "demo", "--frames", "20", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=400)
     assert out.returncode == 0, out.stderr[-2000:]
-    summary = json.loads(out.stdout)
+    # a report for a person: the table, the figures, where the JSON is; progress and no warnings on stderr
+    assert "| init | ATE (m) | ATE-dagger (m) |" in out.stdout and "| sginit |" in out.stdout
+    assert "render: 20 frames ..." in out.stderr and "vo (default): done in" in out.stderr
+    assert "Warning" not in out.stderr and "warn(" not in out.stderr, out.stderr[-2000:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert f"summary:  {tmp_path / 'summary.json'}" in out.stdout
     run = Path(summary["output"])
     assert summary["bag_round_trip"]["ok"]
     for name in ("preview.png", "ate_table.md", "trajectories.png", "depth.png", "vo_default/trajectory.png",

@@ -46,6 +46,10 @@ class BAReport:
     rejected_steps: int = 0
     skipped: bool = False
     notes: list[str] = field(default_factory=list)
+    # the pose system of the last step (the Schur complement over depths; 6M x 6M, undamped), and each of
+    # its M poses' index: the information the window has on its free poses (covariance.py)
+    pose_information: np.ndarray | None = None
+    free: np.ndarray | None = None
 
 
 def log_depth_information(poses, disps, intrinsics, ii, jj, weights, grid=None) -> torch.Tensor:
@@ -213,7 +217,7 @@ def _solve(A: np.ndarray, b: np.ndarray, lm: float, ep: float) -> np.ndarray | N
 
 
 def _gauss_newton_step(problem: _Problem, G: np.ndarray, D: np.ndarray, lm: float):
-    """(pose step (6M,), depth step (N, n) or None) or None for a singular system."""
+    """(pose step (6M,), depth step (N, n) or None, pose system) or None for a singular system."""
     p = problem
     M = len(p.free)
     Gji = kernels.relative_poses(G, p.ii, p.jj)
@@ -224,7 +228,7 @@ def _gauss_newton_step(problem: _Problem, G: np.ndarray, D: np.ndarray, lm: floa
     H, g = kernels.assemble_pose_system(Hjj, gj, Gji, var_i, var_j, M)
     if p.params.motion_only:
         dxi = _solve(H, g, lm, p.params.ep)
-        return (dxi, None) if dxi is not None else None
+        return (dxi, None, H) if dxi is not None else None
     C = C * (1 + lm) + p.params.depth_damping
     if p.alpha > 0:
         ok = p.prior_ok.astype(np.float64)
@@ -240,12 +244,12 @@ def _gauss_newton_step(problem: _Problem, G: np.ndarray, D: np.ndarray, lm: floa
         gamma = 1.0 / (1.0 + (a * v).sum(1))
     Cinv = 1.0 / C
     if not M:
-        return np.zeros(0), kernels.back_substitute(B, slot_var, np.zeros(0), Cinv, bz, v, gamma, rank1)
+        return np.zeros(0), kernels.back_substitute(B, slot_var, np.zeros(0), Cinv, bz, v, gamma, rank1), H
     S, rhs = kernels.schur_complement(H, g, B, slot_var, Cinv, bz, v, gamma, rank1)
     dxi = _solve(S, rhs, lm, p.params.ep)
     if dxi is None:
         return None
-    return dxi, kernels.back_substitute(B, slot_var, dxi, Cinv, bz, v, gamma, rank1)
+    return dxi, kernels.back_substitute(B, slot_var, dxi, Cinv, bz, v, gamma, rank1), S
 
 
 def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor, ii: torch.Tensor,
@@ -283,7 +287,8 @@ def dense_ba(poses: torch.Tensor, disps: torch.Tensor, intrinsics: torch.Tensor,
             report.rejected_steps += 1
             lm *= 10
             continue
-        dxi, dd = step
+        dxi, dd, report.pose_information = step
+        report.free = free
         # Gauss-Newton overshoots far from the optimum: backtrack before giving up.
         for s in BACKTRACK:
             new_G = G.copy()

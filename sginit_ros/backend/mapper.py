@@ -8,12 +8,14 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from sginit_ros.backend.ba_round import ba_round
-from sginit_ros.backend.dba import BAParams
+from sginit_ros.backend.dba import BAParams, BAReport
 from sginit_ros.backend.scale import ScaleKeeper, observed_prior_scale
 from sginit_ros.config import FrontendConfig
+from sginit_ros.frontend import covariance
 from sginit_ros.frontend.initializers import Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
 from sginit_ros.frontend.types import Keyframe
@@ -48,6 +50,7 @@ class MappingResult:
     G: torch.Tensor
     disp: torch.Tensor
     valid_share: float  # confident BA-grid pixels on the newest keyframe's edges
+    report: BAReport | None = None  # the last round's (its pose system gives the new keyframes' covariance)
 
 
 class Mapper:
@@ -132,12 +135,12 @@ class Mapper:
         ii = torch.tensor([pos[i] for i, _ in edges])
         jj = torch.tensor([pos[j] for _, j in edges])
         new_edges = [n for n, (i, j) in enumerate(edges) if ids[-1] in (i, j)]
-        valid_share = 0.0
+        valid_share, report = 0.0, None
         # A new edge's DIS starts from the chained motion-filter flow, unless the priors gave
         # the keyframe its pose: then from the flow that pose and the depth induce (paper III-B).
         hint = None if self.initializer.induces_edge_flow else self.graph.chain_flow
         for _ in range(job.rounds):
-            G, disp, tw, _ = ba_round(G, disp, job.K_ba, ii, jj,
+            G, disp, tw, report = ba_round(G, disp, job.K_ba, ii, jj,
                                       lambda induced: self.operator.targets(job.images, edges, induced, hint),
                                       job.fixed, self.ba_params, job.prior, job.scale_prior)
             if new_edges:
@@ -145,7 +148,7 @@ class Mapper:
         if job.depthnet is not None:
             observed = job.prior_scale = observed_prior_scale(job.depthnet, G, disp, tw, ii, jj, job.K_ba)
             G, disp = self.scale.anchor(G, disp, observed, job.scale_target)
-        return MappingResult(G, disp, valid_share)
+        return MappingResult(G, disp, valid_share, report)
 
     def apply(self, job: MappingJob, result: MappingResult) -> str:
         """Under the state lock: write the optimised window back. Keyframes the frontend
@@ -165,6 +168,7 @@ class Mapper:
         for k in g.active:
             if k > newest.id:
                 g.keyframes[k].G = se3_orthonormalize(g.keyframes[k].G @ correction)
+        self._assign_covariances(job, result)
         if job.sets_anchor:
             self.scale.anchor_scale = job.prior_scale
         if job.warmup:
@@ -175,6 +179,26 @@ class Mapper:
             return "lost"
         g.remove_redundant(job.K_ba)
         return "mapped"
+
+    def _assign_covariances(self, job: MappingJob, result: MappingResult) -> None:
+        """The keyframes optimised for the first time get their covariance (frontend/covariance.py):
+        their predecessor's, plus their own relative one from the window's information, plus the
+        step's scale drift."""
+        g, cfg = self.graph, self.cfg
+        info = result.report.pose_information if result.report is not None else None
+        slot = {int(n): m for m, n in enumerate(result.report.free)} if info is not None else {}
+        prev = None
+        for n, k in enumerate(job.ids):
+            kf = g.keyframes[k]
+            T = g.world_pose(kf)
+            if kf.cov_world is None:
+                rel = covariance.block_covariance(info, slot[n], cfg.covariance_flow_sigma_px) if n in slot \
+                    else np.zeros((6, 6))  # (a gauge pose: the map is defined from it)
+                kf.cov_step = covariance.camera_to_world(T, rel) + (
+                    np.zeros((6, 6)) if prev is None else
+                    covariance.step_scale_covariance(prev[1][:3, 3], T[:3, 3], cfg.covariance_scale_sigma))
+                kf.cov_world = kf.cov_step + (np.zeros((6, 6)) if prev is None else prev[0])
+            prev = (kf.cov_world, T)
 
     # ------------------------------------------------------------------ the priors' stacks
     def _prior_stack(self, ids: list[int]) -> torch.Tensor | None:

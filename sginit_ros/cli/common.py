@@ -3,19 +3,26 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from contextlib import contextmanager
 
 
 @contextmanager
 def progress(total: int, desc: str):
-    """A progress bar on stderr (only on a terminal); yields a per-frame callback."""
+    """A progress bar on stderr; without a terminal (a log, CI) a line when the stage starts and one
+    when it ends. Yields a per-frame callback."""
     from tqdm import tqdm
 
     bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True, disable=None)
+    t0 = time.perf_counter()
+    if bar.disable:
+        print(f"{desc}: {total} frames ...", file=sys.stderr, flush=True)
     try:
         yield lambda _i: bar.update(1)
     finally:
         bar.close()
+        if bar.disable:
+            print(f"{desc}: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
 
 
 def size_type(text: str) -> tuple[int, int]:

@@ -38,15 +38,21 @@ def _add_run(sub):
                    help="first fine-tune the priors self-supervised on this recording for STEPS steps (writes "
                         "OUT/adapted_priors.pt and its CSV log; priors modes only)")
     p.add_argument("--global-ba", nargs="?", const="full", default=None, choices=sorted(GLOBAL_BA_PROFILES),
-                   help="finish with a global BA over a denser keyframe graph (frontend.final_global_ba): lower ATE. "
-                        "full (the default): frontend.global_ba_rounds rounds, every edge measured afresh; fast: "
-                        "1 round that keeps the window's flow where the estimate has barely moved")
+                   help="how the run finishes: with a global BA over a denser keyframe graph (lower ATE), fast (the "
+                        "default: one round that keeps the window's flow where the estimate barely moved) or full "
+                        "(--global-ba alone: frontend.global_ba_rounds rounds, every edge measured afresh); none: the "
+                        "sliding window's result. A --config with frontend.final_global_ba: true keeps its own")
+    p.add_argument("--no-global-ba", dest="global_ba", action="store_const", const="none",
+                   help="the same as --global-ba none")
     p.add_argument("--config", type=Path, default=None, help="YAML configuration (params.yaml form or bare tree)")
+    p.add_argument("--view", action="store_true",
+                   help="serve a live view for Foxglove while it runs (ws://foxglove.host:foxglove.port, "
+                        "127.0.0.1:8765 by default)")
     p.set_defaults(func=_cmd_run)
 
 
 def _cmd_run(args) -> int:
-    from sginit_ros.config import GLOBAL_BA_PROFILES, SginitConfig, from_flat, load_yaml
+    from sginit_ros.config import SginitConfig, from_flat, load_yaml, with_global_ba
     from sginit_ros.pipeline import run_pipeline
 
     cfg = load_yaml(args.config) if args.config else SginitConfig()
@@ -59,13 +65,21 @@ def _cmd_run(args) -> int:
         overrides["frontend.image_height"], overrides["frontend.image_width"] = args.size
     if args.crop is not None:
         overrides["frontend.crop_center_y"] = args.crop
-    if args.global_ba:
-        overrides.update(GLOBAL_BA_PROFILES[args.global_ba])
-    cfg = from_flat(overrides, base=cfg)
+    cfg = with_global_ba(from_flat(overrides, base=cfg), args.global_ba)
     source = open_input(args)
-    with progress(len(source), "sginit run") as step:
-        summary = run_pipeline(source, output_folder(args, "run"), cfg, progress=step, adapt_steps=args.adapt_priors,
-                               log=lambda m: print(m, file=sys.stderr))
+    view = None
+    if args.view:
+        from sginit_ros.viewer import FoxgloveView
+
+        view = FoxgloveView(cfg.foxglove.host, cfg.foxglove.port, cfg.frames.odom_frame)
+        print(f"Foxglove view on ws://{cfg.foxglove.host}:{view.port}", file=sys.stderr)
+    try:
+        with progress(len(source), "sginit run") as step:
+            summary = run_pipeline(source, output_folder(args, "run"), cfg, progress=step,
+                                   adapt_steps=args.adapt_priors, log=lambda m: print(m, file=sys.stderr), view=view)
+    finally:
+        if view is not None:
+            view.close()
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -80,14 +94,15 @@ def _add_demo(sub):
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_output_arguments(p, "demo_output", "demo")
     p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--json", action="store_true", help="print the whole summary as JSON instead of the report")
     p.set_defaults(func=_cmd_demo)
 
 
 def _cmd_demo(args) -> int:
-    from sginit_ros.demo import run_demo
+    from sginit_ros.demo import report, run_demo
 
     summary = run_demo(output_folder(args, "demo")(), frames=args.frames, progress_factory=progress)
-    print(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2) if args.json else report(summary))
     return 0
 
 

@@ -96,15 +96,14 @@ class KeyframeGraph:
         """Bounded memory: a keyframe leaving the window keeps its pose and a float32 copy of
         its depth only (in the window they are views of the stacked BA tensors, whose whole
         storage a view keeps alive). With the final global BA on, the newest global_ba_keyframes
-        also keep their image."""
+        also keep their image (and their depth, even without keep_retired_depth)."""
         kf = self.keyframes[kid]
         kf.flow_from_prev = kf.disp_prior = kf.prior_disp = kf.depth_input = None
-        for_global_ba = self.cfg.final_global_ba and self.keep_retired_depth  # (it needs both)
+        for_global_ba = self.cfg.final_global_ba
+        kf.G = kf.G.clone()
+        kf.disp = kf.disp.to(torch.float32, copy=True) if (self.keep_retired_depth or for_global_ba) else None
         if not for_global_ba:
             kf.image = None
-        kf.G = kf.G.clone()
-        kf.disp = kf.disp.to(torch.float32, copy=True) if self.keep_retired_depth else None
-        if not for_global_ba:
             self._forget(kid)
             return
         # only the images (and the operator's last looks at the edges) the global BA can still reach
@@ -115,6 +114,8 @@ class KeyframeGraph:
             old = self.keyframes.get(old_id)
             if old is not None:
                 old.image = None
+                if not self.keep_retired_depth:
+                    old.disp = None
 
     def remove_redundant(self, K_ba: torch.Tensor) -> None:
         """DROID's test after a window round: when the keyframes either side of the third-newest

@@ -63,16 +63,16 @@ class MotionFilter:
             return False  # a keyframe-rate cap: wider baselines for slow platforms
         return motion.mean_px >= cfg.motion_threshold or motion.lost_flow or overdue
 
-    def pose_against(self, kf: Keyframe, check, K_ba: torch.Tensor) -> np.ndarray:
-        """T_kf_cam of a frame from the flow's photometric_check against keyframe kf: a
-        motion-only BA with the keyframe's depth."""
+    def pose_against(self, kf: Keyframe, check, K_ba: torch.Tensor) -> tuple[np.ndarray, np.ndarray | None]:
+        """T_kf_cam of a frame from the flow's photometric_check against keyframe kf (a motion-only BA
+        with the keyframe's depth), and the BA's information on the frame's pose (6x6, or None)."""
         xy, photo, inside = check
         conf = (np.exp(-(photo / self.cfg.photo_sigma) ** 2) * inside).astype(np.float32)
         target, weight = pool_to_grid(xy, conf, self.s)
         G = torch.stack([kf.G, kf.G.clone()])
         disp = torch.stack([kf.disp, kf.disp])
         tw = torch.from_numpy(weight).double()[None]
-        G, _, _ = dense_ba(G, disp, K_ba, torch.tensor([0]), torch.tensor([1]),
-                           torch.from_numpy(target).double()[None], tw, torch.tensor([True, False]),
-                           BAParams(iterations=4, motion_only=True, huber_px=self.cfg.huber_px))
-        return (kf.G @ se3_inv(G[1])).numpy()
+        G, _, report = dense_ba(G, disp, K_ba, torch.tensor([0]), torch.tensor([1]),
+                                torch.from_numpy(target).double()[None], tw, torch.tensor([True, False]),
+                                BAParams(iterations=4, motion_only=True, huber_px=self.cfg.huber_px))
+        return (kf.G @ se3_inv(G[1])).numpy(), report.pose_information

@@ -25,6 +25,8 @@ class TrackResult:
     status: Status
     inv_depth: np.ndarray | None = None  # BA-grid inverse depth of a new keyframe
     notes: list[str] = field(default_factory=list)
+    covariance: np.ndarray | None = None  # 6x6 of T_world_cam (frontend/covariance.py), None without information
+    relative_covariance: np.ndarray | None = None  # its own part: against the keyframe it was tracked from
 
 
 @dataclass
@@ -49,6 +51,8 @@ class Keyframe:
     prior_disp: torch.Tensor | None = None  # DepthNet's own inverse depth (priors' scale)
     prior_step: float | None = None  # PoseNet's step from the previous keyframe (priors' scale)
     depth_input: torch.Tensor | None = None  # DepthNet's input, until the mapper runs it (background mode)
+    cov_world: np.ndarray | None = None  # 6x6 covariance of T_world_cam, once its first optimisation gave one
+    cov_step: np.ndarray | None = None  # the part of it this keyframe's step added
 
 
 class Odometry(Protocol):

@@ -27,6 +27,7 @@ from sginit_ros.backend.mapper import Mapper
 from sginit_ros.backend.scale import ScaleKeeper
 from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame, fit_frame
+from sginit_ros.frontend import covariance
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
 from sginit_ros.frontend.motion_filter import Motion, MotionFilter
@@ -41,7 +42,8 @@ from sginit_ros.modes import resolve_frontend
 class VisualOdometry:
     """cfg: auto values resolve as in a batch run for the initializer's mode (modes.resolve_frontend).
     background_mapping: see the module docstring. keep_retired_depth=False (vo_node): keyframes
-    leaving the window keep their pose only (bounded memory; no keyframes.npz, no global BA)."""
+    leaving the window keep their pose only (bounded memory: no keyframes.npz), but for those the
+    final global BA can still reach when frontend.final_global_ba is on."""
 
     def __init__(self, cfg: FrontendConfig | None = None, initializer: Initializer | None = None,
                  operator=None, background_mapping: bool = False, keep_retired_depth: bool = True):
@@ -178,21 +180,24 @@ class VisualOdometry:
         last = self.graph.keyframes[self.graph.active[-1]]
         motion = self.motion.measure(last.image, image, self._motion_start(last, image))
         if not self.motion.wants_keyframe(motion, self.graph.initialized):
-            T_kf_cam = self._frame_pose(last, image, motion.flow, motion.check)
+            T_kf_cam, cov = self._frame_pose(last, image, motion.flow, motion.check)
             self.graph.add_frame(frame.index, frame.stamp_ns, last.id, T_kf_cam)
             pose = self._last_pose = self.graph.world_pose(last) @ T_kf_cam
-            return TrackResult(frame.index, frame.stamp_ns, pose, False, self._status(notes), notes=notes), None
+            return TrackResult(frame.index, frame.stamp_ns, pose, False, self._status(notes), None, notes,
+                               *cov), None
         # (with background mapping the new keyframe is not optimised before its pose is
         # published: that pose comes from the motion filter, like a non-keyframe's)
-        pose = self.graph.world_pose(last) @ self._frame_pose(last, image, motion.flow, motion.check) \
-            if self.background_mapping else None
+        pose = cov = None
+        if self.background_mapping:
+            T_kf_cam, cov = self._frame_pose(last, image, motion.flow, motion.check)
+            pose = self.graph.world_pose(last) @ T_kf_cam
         kf = self._add_keyframe(frame, image, motion)
         if pose is None:  # (track() optimises it and then builds the result)
             return TrackResult(frame.index, frame.stamp_ns, self.graph.world_pose(kf), True, Status.INITIALIZING,
                                notes=notes), kf
         self._last_pose = pose
         return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes),
-                           kf.disp.numpy().astype(np.float32), notes), kf
+                           kf.disp.numpy().astype(np.float32), notes, *cov), kf
 
     def _update_camera(self, K: np.ndarray) -> list[str]:
         """The intrinsics of this frame (a change starts a new map session); returns notes."""
@@ -217,12 +222,13 @@ class VisualOdometry:
                 init = np.ascontiguousarray(upsample_flow(guess, self.s, image.shape[:2]), dtype=np.float32)
         return init
 
-    def _frame_pose(self, last: Keyframe, image, flow, check) -> np.ndarray:
-        """T_last_cam of a frame from the motion filter's flow against keyframe `last`. When
-        `last` still waits for the mapper, its depth is only an initial guess: the pose is
-        then taken against the newest optimised keyframe, through the chained flow."""
+    def _frame_pose(self, last: Keyframe, image, flow, check) -> tuple[np.ndarray, tuple]:
+        """T_last_cam of a frame from the motion filter's flow against keyframe `last`, and the
+        covariances (of its world pose, and its own part against the keyframe; None without information).
+        When `last` still waits for the mapper, its depth is only an initial guess: the pose is then taken
+        against the newest optimised keyframe, through the chained flow."""
         if not self.graph.initialized:
-            return np.eye(4)
+            return np.eye(4), (None, None)
         ref = last
         if last.id in self.graph.pending:
             mapped = self.graph.mapped_ids()
@@ -230,8 +236,14 @@ class VisualOdometry:
             if chain is not None:
                 ref = self.graph.keyframes[mapped[-1]]
                 check = photometric_check(ref.image, image, compose_flows(chain, flow))
-        T_ref_cam = self.motion.pose_against(ref, check, self.K_ba)
-        return T_ref_cam if ref is last else (last.G @ se3_inv(ref.G)).numpy() @ T_ref_cam
+        T_ref_cam, information = self.motion.pose_against(ref, check, self.K_ba)
+        T_last_cam = T_ref_cam if ref is last else (last.G @ se3_inv(ref.G)).numpy() @ T_ref_cam
+        if ref.cov_world is None or information is None:
+            return T_last_cam, (None, None)
+        T = self.graph.world_pose(ref) @ T_ref_cam
+        rel = covariance.camera_to_world(T, covariance.block_covariance(information, 0,
+                                                                        self.cfg.covariance_flow_sigma_px))
+        return T_last_cam, (ref.cov_world + rel, rel)
 
     def _add_keyframe(self, frame: Frame, image: np.ndarray, motion: Motion | None = None) -> Keyframe:
         graph = self.graph
@@ -295,4 +307,4 @@ class VisualOdometry:
     def _keyframe_result(self, frame, kf: Keyframe, notes) -> TrackResult:
         pose = self._last_pose = self.graph.world_pose(kf)
         return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes),
-                           kf.disp.numpy().astype(np.float32), notes)
+                           kf.disp.numpy().astype(np.float32), notes, kf.cov_world, kf.cov_step)

@@ -45,7 +45,10 @@ def images_to_tensor(images) -> torch.Tensor:
         im = np.asarray(im)
         if im.ndim == 2:
             im = np.repeat(im[..., None], 3, axis=2)
-        out.append(torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float() / 255.0)
+        im = np.ascontiguousarray(im)
+        if not im.flags.writeable:  # (a decoded message's buffer: torch would warn about sharing it)
+            im = im.copy()
+        out.append(torch.from_numpy(im).permute(2, 0, 1).float() / 255.0)
     return torch.stack(out)
 
 

@@ -7,9 +7,11 @@ base) was at the first frame; with T_base_cam the extrinsic,
 T_odom_base(t) = T_base_cam · T_world_cam(t) · T_base_cam⁻¹. Monocular VO has no
 metric scale: positions and velocities are in map units.
 
-Covariance (documented, not estimated): diagonal, position variance
-POSITION_VAR and rotation variance ROTATION_VAR while tracking (map units² and
-rad²), UNCERTAIN_VAR while initialising or just after tracking was lost.
+Covariance (REP 103/105): the pose's is of its position in the odom frame and its rotation about
+odom's fixed axes, from the estimate (frontend/covariance.py: the BA's information, the scale's
+drift, accumulated along the path); the twist's is in the child frame, from the frame's own
+relative uncertainty over the frame interval. Without information (initialising, lost) both are
+diagonal UNCERTAIN_VAR.
 """
 from __future__ import annotations
 
@@ -19,11 +21,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sginit_ros.data.ros_types import depth_from_inv_depth
+from sginit_ros.frontend import covariance as cov
 from sginit_ros.ros.inputs import DEFAULT_CAMERA_FRAME
 
-POSITION_VAR = 1e-2
-ROTATION_VAR = 1e-3
-UNCERTAIN_VAR = 1e3
+UNCERTAIN_VAR = cov.UNCERTAIN_VAR
 
 
 def extrinsic_matrix(xyz_quat: list[float]) -> np.ndarray:
@@ -45,9 +46,24 @@ def twist_between(T_prev: np.ndarray, T_curr: np.ndarray, dt: float) -> tuple[np
     return delta[:3, 3] / dt, Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
 
 
-def pose_covariance(status: str) -> list[float]:
-    pos, rot = (POSITION_VAR, ROTATION_VAR) if status == "tracking" else (UNCERTAIN_VAR, UNCERTAIN_VAR)
-    return np.diag([pos] * 3 + [rot] * 3).ravel().tolist()
+def pose_covariance(result, T_child: np.ndarray, T_base_cam: np.ndarray | None) -> list[float]:
+    """Odometry.pose.covariance (row-major 6x6) of a TrackResult's pose as published (T_child)."""
+    if result.status.value != "tracking" or result.covariance is None:
+        return cov.uncertain().ravel().tolist()
+    c = result.covariance if T_base_cam is None else cov.conjugated(result.covariance, T_base_cam)
+    return cov.ros_pose_covariance(T_child, c).ravel().tolist()
+
+
+def twist_covariance(result, T_child: np.ndarray, T_base_cam: np.ndarray | None, dt: float) -> list[float]:
+    """Odometry.twist.covariance: the frame's own relative covariance (the previous frame's assumed
+    alike and independent) over dt, in the child frame."""
+    rel = result.relative_covariance
+    if result.status.value != "tracking" or rel is None or dt <= 0:
+        return cov.uncertain().ravel().tolist()
+    if T_base_cam is not None:
+        rel = cov.conjugated(rel, T_base_cam)
+    A = cov.adjoint(np.linalg.inv(T_child))  # world-frame perturbation -> the child frame's
+    return (2.0 * A @ rel @ A.T / dt ** 2).ravel().tolist()
 
 
 def stamp_msg(ns: int):
@@ -80,10 +96,11 @@ class OutputPublisher:
     map_in_background: the keyframes' Path and depth come from publish_map(vo), called
     by the mapper thread once they are optimised, instead of with the keyframe's pose."""
 
-    def __init__(self, node, cfg, recorder=None, map_in_background: bool = False):
+    def __init__(self, node, cfg, recorder=None, map_in_background: bool = False, view=None):
         from nav_msgs.msg import Odometry, Path
         from sensor_msgs.msg import Image
 
+        self.view = view  # a FoxgloveView (sginit_ros/viewer.py), or None
         self.node = node
         self.cfg = cfg
         self.recorder = recorder
@@ -133,14 +150,16 @@ class OutputPublisher:
         odom.header.frame_id = self.cfg.frames.odom_frame
         odom.child_frame_id = child
         odom.pose.pose = _pose_msg(T)
-        odom.pose.covariance = pose_covariance(res.status.value)
+        base = self.T_base_cam if self.cfg.frames.base_frame else None
+        odom.pose.covariance = pose_covariance(res, T, base)
         if self._prev is not None and output.reset_reason is None:
-            v, w = twist_between(self._prev[1], T, (stamp_ns - self._prev[0]) / 1e9)
+            dt = (stamp_ns - self._prev[0]) / 1e9
+            v, w = twist_between(self._prev[1], T, dt)
             odom.twist.twist.linear.x, odom.twist.twist.linear.y, odom.twist.twist.linear.z = (float(x) for x in v)
             odom.twist.twist.angular.x, odom.twist.twist.angular.y, odom.twist.twist.angular.z = (float(x) for x in w)
-            odom.twist.covariance = pose_covariance(res.status.value)
+            odom.twist.covariance = twist_covariance(res, T, base, dt)
         else:
-            odom.twist.covariance = pose_covariance("uncertain")
+            odom.twist.covariance = cov.uncertain().ravel().tolist()
         self._prev = (stamp_ns, T)
         self._send(self.odom_pub, odom, "odometry", stamp_ns)
         if self.tf_pub is not None:
@@ -155,23 +174,30 @@ class OutputPublisher:
             tf.transform.rotation = p.orientation
             self._send(self.tf_pub, self.TFMessage(transforms=[tf]), "tf", stamp_ns)
         self._image_frame = output.item.frame_id
+        if self.view is not None:
+            self.view.frame(stamp_ns, output.item.frame.image, T, child)
         if res.is_keyframe and not self.map_in_background:
-            self._publish_path(vo, stamp_ns)
-            if self.depth_pub is not None and res.inv_depth is not None:
-                self._publish_depth(res.inv_depth, stamp_ns, self._camera_frame(output.item.frame_id))
+            self._publish_map(vo, stamp_ns, res.inv_depth)
 
     def publish_map(self, vo) -> None:
         """Path and the newest optimised keyframe's depth, after a background mapping run."""
         newest = vo.newest_mapped_keyframe()
         if newest is None:
             return
-        stamp_ns, inv_depth = newest
         with self._map_lock:  # (a reset's flush may publish from another thread)
-            self._publish_path(vo, stamp_ns)
-            if self.depth_pub is not None:
-                self._publish_depth(inv_depth, stamp_ns, self._camera_frame(self._image_frame))
+            self._publish_map(vo, *newest)
 
-    def _publish_path(self, vo, stamp_ns: int) -> None:
+    def _publish_map(self, vo, stamp_ns: int, inv_depth: np.ndarray | None) -> None:
+        history = vo.keyframe_history(self.cfg.output.path_max_length)
+        self._publish_path(history, stamp_ns)
+        frame = self._camera_frame(self._image_frame)
+        if self.depth_pub is not None and inv_depth is not None:
+            self._publish_depth(inv_depth, stamp_ns, frame)
+        if self.view is not None:
+            self.view.keyframes(stamp_ns, [(t, child_pose(T, self.T_base_cam)) for t, T in history],
+                                None if inv_depth is None else depth_from_inv_depth(inv_depth), frame)
+
+    def _publish_path(self, history, stamp_ns: int) -> None:
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Path
 
@@ -181,7 +207,7 @@ class OutputPublisher:
         # Keyframes that left the window no longer move: their PoseStamped is reused (building
         # ~1000 of them took ~95 ms per keyframe, starving the tracking thread).
         cache = {}
-        for kf_stamp, T_world_cam in vo.keyframe_history(self.cfg.output.path_max_length):
+        for kf_stamp, T_world_cam in history:
             key = T_world_cam.tobytes()
             hit = self._path_cache.get(kf_stamp)
             if hit is not None and hit[0] == key:

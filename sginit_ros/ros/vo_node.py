@@ -22,15 +22,18 @@ Subscribes:  input.image_topic (sensor_msgs/Image, or CompressedImage when
              input.compressed; SensorData QoS), input.camera_info_topic
              (sensor_msgs/CameraInfo). Not used when replay_bag is set.
 Publishes:   ~/odometry (nav_msgs/Odometry, every processed frame, stamped
-             with the image stamp; twist from consecutive poses; fixed
-             diagonal covariance: 1e-2 position / 1e-3 rotation while
-             tracking, 1e3 while initialising or lost; map units, no metric
-             scale), ~/path (nav_msgs/Path of refined keyframe poses, at most
-             output.path_max_length), ~/keyframe_depth (sensor_msgs/Image
-             32FC1 at the BA grid, NaN = no depth), /diagnostics, /tf when
-             tf2_msgs is importable, /clock in replay mode.
+             with the image stamp; twist from consecutive poses; covariance
+             from the estimate: the pose's in the odom frame, the twist's in
+             the child frame, 1e3 diagonal while initialising or lost; map
+             units, no metric scale), ~/path (nav_msgs/Path of refined
+             keyframe poses, at most output.path_max_length), ~/keyframe_depth
+             (sensor_msgs/Image 32FC1 at the BA grid, NaN = no depth),
+             /diagnostics, /tf when tf2_msgs is importable, /clock in replay
+             mode; with foxglove.enabled a Foxglove live view on
+             ws://foxglove.host:foxglove.port (loopback by default).
 Services:    ~/reset (std_srvs/Trigger), ~/save_trajectory (std_srvs/Trigger:
-             TUM and KITTI files in output.trajectory_dir).
+             TUM and KITTI files in a new folder in output.trajectory_dir;
+             refined first with frontend.final_global_ba, as at shutdown).
 Frames:      odom_frame -> base_frame (if set, via base_from_camera = T_base_cam)
              or the camera frame (frames.camera_frame, else the image frame_id).
 
@@ -62,6 +65,13 @@ def save_trajectory_files(trajectory, root: str | Path) -> list[str]:
     tum, kitti = folder / "trajectory_tum.txt", folder / "trajectory_kitti.txt"
     write_trajectory(tum, kitti, trajectory.stamps_ns, trajectory.T_world_cam)
     return [str(tum), str(kitti)]
+
+
+def refined_trajectory(vo):
+    """The trajectory to write: with frontend.final_global_ba, refined by the global BA over what it can
+    still reach first (tracking waits meanwhile); else the window's."""
+    vo.refine_globally()  # (a no-op without frontend.final_global_ba)
+    return vo.finish()
 
 
 class _Yield:
@@ -143,7 +153,14 @@ def _make_node_class():
 
                 self.recorder = OutputBag(self.cfg.record_out)
             replay = bool(self.cfg.replay_bag)
-            self.outputs = OutputPublisher(self, self.cfg, self.recorder, map_in_background=background)
+            self.view = None
+            if cfg.foxglove.enabled:
+                from sginit_ros.viewer import FoxgloveView
+
+                self.view = FoxgloveView(cfg.foxglove.host, cfg.foxglove.port, cfg.frames.odom_frame)
+                self.get_logger().info(f"Foxglove view on ws://{cfg.foxglove.host}:{self.view.port}")
+            self.outputs = OutputPublisher(self, self.cfg, self.recorder, map_in_background=background,
+                                           view=self.view)
             self.worker = VoWorker(make_vo, self._on_output, self.get_logger().warning, live=live,
                                    queue_size=self.cfg.input.queue_size, background_mapping=background,
                                    on_mapped=self.outputs.publish_map, max_stamp_jump_s=self.cfg.input.max_stamp_jump_s)
@@ -236,7 +253,7 @@ def _make_node_class():
 
         async def _srv_save(self, request, response):
             try:
-                traj = await _worker_result(self.worker.call_soon(lambda vo: vo.finish()), SERVICE_TIMEOUT_S)
+                traj = await _worker_result(self.worker.call_soon(refined_trajectory), SERVICE_TIMEOUT_S)
                 files = self._write_trajectory(traj)
                 response.success = bool(files)
                 response.message = " ".join(files) if files else "no frames tracked yet"
@@ -277,10 +294,12 @@ def _make_node_class():
                 vo = self.worker.vo
                 if vo.background_mapping and vo.map_pending():
                     self.outputs.publish_map(vo)  # the last keyframes' Path and depth
-                files = self._write_trajectory(vo.finish())
+                files = self._write_trajectory(refined_trajectory(vo))
                 if files:
                     self.get_logger().info(f"trajectory written: {' '.join(files)}")
             finally:
+                if self.view is not None:
+                    self.view.close()
                 if self.recorder is not None:
                     if self.replay is not None:
                         for t, raw in self.replay.source.raw_ground_truth():

@@ -156,7 +156,7 @@ def test_a_gauss_newton_step_solves_the_full_normal_equations(scale_weight):
     G_n, d_n = G0.numpy().copy(), d0.reshape(N, n).numpy().copy()
     problem = dba._problem(G_n, d_n, h, w, K, ii, jj, targets, weights, fixed, params,
                            scale_prior=q if scale_weight > 0 else None)
-    dxi, dd = (torch.from_numpy(x) for x in dba._gauss_newton_step(problem, G_n, d_n, 0.0))
+    dxi, dd = (torch.from_numpy(x) for x in dba._gauss_newton_step(problem, G_n, d_n, 0.0)[:2])
 
     proj = project_edges(G0[ii], G0[jj], d0[ii], K, jacobians=True)
     J = torch.zeros(len(ii), n, 2, 6 * M + N * n, dtype=D)

@@ -183,8 +183,13 @@ def test_retired_keyframes_keep_their_image_only_within_the_global_ba_reach(urba
     # the operator's last looks at their edges stay too (the global BA's first round may keep them)
     cached = {k for edge in vo.operator._cache for k in edge}
     assert set(kept) <= cached and not cached & (set(retired) - set(kept))
-    kept, _, _ = retired_with_image(replace(SMALL, final_global_ba=True), keep_depth=False)
-    assert kept == []  # live (vo_node): no depth to refine them with, so no image either
+    # live (vo_node, no keyframes.npz): those within reach keep image and depth, the older ones neither
+    kept, retired, live = retired_with_image(replace(SMALL, final_global_ba=True, global_ba_keyframes=2),
+                                             keep_depth=False)
+    assert kept == retired[-2:]
+    assert all(live.keyframes[k].disp is not None for k in kept)
+    assert all(live.keyframes[k].disp is None for k in retired[:-2])
+    assert live.refine_globally() is not None
 
 
 def test_background_mapping_queues_keyframes_for_the_mapper(urban):

@@ -146,7 +146,7 @@ def test_live_stream_outputs_and_services(ros_context, venv_bin, drive, tmp_path
 def test_replay_reproduces_sginit_run_and_records_outputs(venv_bin, drive_bag, tmp_path):
     run_out = tmp_path / "run"
     subprocess.run([str(venv_bin / "sginit"), "run", "--input", str(drive_bag), "--out", str(run_out),
-                    "--size", "96x320"], check=True, capture_output=True)
+                    "--size", "96x320", "--no-global-ba"], check=True, capture_output=True)  # (vo_node's default)
     rec = tmp_path / "outputs_bag"
     proc = subprocess.run([str(venv_bin / "vo_node"), "--ros-args", *SIZE_PARAMS, "-p", f"replay_bag:={drive_bag}",
                            "-p", f"record_out:={rec}", "-p", f"output.trajectory_dir:={tmp_path / 'traj'}"],
@@ -187,3 +187,19 @@ def test_replay_of_a_corrupt_bag_is_one_clear_error(venv_bin, tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "vo_node: error:" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_with_the_final_global_ba_the_node_writes_the_refined_trajectory(venv_bin, drive_bag, tmp_path):
+    """frontend.final_global_ba: the trajectory vo_node writes at shutdown is refined as `sginit run
+    --global-ba` refines it (keeping only what the global BA can reach)."""
+    from sginit_ros.cli import main
+
+    assert main(["run", "--input", str(drive_bag), "--out", str(tmp_path / "run"), "--size", "96x320",
+                 "--global-ba", "full"]) == 0
+    proc = subprocess.run([str(venv_bin / "vo_node"), "--ros-args", *SIZE_PARAMS, "-p", f"replay_bag:={drive_bag}",
+                           "-p", "frontend.final_global_ba:=true", "-p", f"output.trajectory_dir:={tmp_path / 'traj'}"],
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ours = np.loadtxt(tmp_path / "traj" / "latest" / "trajectory_tum.txt")
+    refined = np.loadtxt(tmp_path / "run" / "trajectory_tum.txt")
+    assert np.allclose(ours, refined, atol=1e-9)
