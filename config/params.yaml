@@ -74,6 +74,8 @@ vo_node:
       path_max_length: 1024
       trajectory_dir: trajectories
       publish_depth: true
+    scale:
+      camera_height_m: 0.0   # > 0: the camera's height above the road (m): metric trajectories and depth
     foxglove:                # a live view for Foxglove (ws://HOST:PORT)
       enabled: false
       host: 127.0.0.1        # loopback only; 0.0.0.0 to serve other machines

@@ -132,6 +132,12 @@ class OutputConfig:
 
 
 @dataclass
+class ScaleConfig:
+    camera_height_m: float = 0.0  # > 0: the camera's height above the road (KITTI's 1.65 m) gives the map metric
+    # scale: trajectories and depth in metres (frontend/metric_scale.py); 0 = map units (monocular, up to scale)
+
+
+@dataclass
 class FoxgloveConfig:
     enabled: bool = False  # vo_node serves a live view over the Foxglove WebSocket protocol (sginit_ros/viewer.py)
     host: str = "127.0.0.1"  # loopback only by default; 0.0.0.0 serves every interface
@@ -153,6 +159,7 @@ class SginitConfig:
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
     init: InitConfig = field(default_factory=InitConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    scale: ScaleConfig = field(default_factory=ScaleConfig)
     foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
 
     def validate(self) -> "SginitConfig":
@@ -210,6 +217,8 @@ class SginitConfig:
             raise ConfigError(f"engine_threads must be >= 0 (0 = auto), got {self.engine_threads}")
         if not self.input.max_stamp_jump_s >= 0:
             raise ConfigError(f"input.max_stamp_jump_s must be >= 0, got {self.input.max_stamp_jump_s}")
+        if not self.scale.camera_height_m >= 0:
+            raise ConfigError(f"scale.camera_height_m must be >= 0 (0 = off), got {self.scale.camera_height_m}")
         if not 0 <= self.foxglove.port <= 65535:
             raise ConfigError(f"foxglove.port must be a TCP port (0-65535), got {self.foxglove.port}")
         if self.input.queue_size < 1:

@@ -54,6 +54,27 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None, view=Non
     return vo, trajectory, timing, statuses
 
 
+def to_metres(vo, traj, depths: dict, height_m: float, skip: int = 0, log=None) -> dict:
+    """Trajectory and keyframe depths (in place) in metres by the camera's height above the road
+    (frontend/metric_scale.py), measured on the keyframes after the first `skip` (the warm-up's,
+    whose depth the flat start still shapes); the scale found, or None where no keyframe showed
+    a road."""
+    from sginit_ros.frontend.metric_scale import metric_scale
+
+    K_ba = getattr(vo, "K_ba", None)
+    measured = [depths[k] for k in sorted(depths)]
+    measured = measured[skip:] if len(measured) > skip else measured
+    scale, used = metric_scale(measured, K_ba.numpy(), height_m) if K_ba is not None and depths else (None, 0)
+    if scale is None:
+        if log:
+            log("metric scale: no keyframe showed a road plane; the trajectory stays in map units")
+        return {"metres_per_map_unit": None, "keyframes": 0, "camera_height_m": height_m}
+    traj.T_world_cam[:, :3, 3] *= scale
+    for k in depths:
+        depths[k] = depths[k] / scale
+    return {"metres_per_map_unit": scale, "keyframes": used, "camera_height_m": height_m}
+
+
 def show(view, vo, frame, result) -> None:
     """One result in the live view: the frame, and on a keyframe the path and its depth."""
     from sginit_ros.data.ros_types import depth_from_inv_depth
@@ -87,8 +108,10 @@ def run_pipeline(source, output: Path | Callable[[], Path], cfg: SginitConfig, p
     vo, traj, timing, statuses = run_vo(source, cfg, progress, vo, log=log, view=view)
     if adaptation:
         timing["adapt_seconds"] = adaptation["adapt_seconds"]
-    write_trajectory(out / "trajectory_tum.txt", out / "trajectory_kitti.txt", traj.stamps_ns, traj.T_world_cam)
     depths = vo.keyframe_depths()
+    metric = to_metres(vo, traj, depths, cfg.scale.camera_height_m, cfg.frontend.warmup_keyframes, log) \
+        if cfg.scale.camera_height_m > 0 else None
+    write_trajectory(out / "trajectory_tum.txt", out / "trajectory_kitti.txt", traj.stamps_ns, traj.T_world_cam)
     np.savez_compressed(out / "keyframes.npz", frame_index=np.array(sorted(depths), dtype=np.int64),
                         inv_depth=np.stack([depths[k] for k in sorted(depths)]) if depths else np.zeros((0, 1, 1)))
     (out / "timing.json").write_text(json.dumps(timing, indent=2))
@@ -99,13 +122,16 @@ def run_pipeline(source, output: Path | Callable[[], Path], cfg: SginitConfig, p
                "status_counts": statuses, "lost_events": vo.lost_count}
     if adaptation:
         summary["adaptation"] = {k: adaptation[k] for k in ("steps", "first_loss", "last_loss", "adapt_seconds")}
+    if metric is not None:
+        summary["metric_scale"] = metric
     has_gt = gt is not None and len(gt) == len(traj.T_world_cam)
     if has_gt:
         from sginit_ros.eval.trajectory_metrics import trajectory_errors
 
         metrics = trajectory_errors(gt, traj.T_world_cam)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-        summary["metrics"] = {k: metrics[k] for k in ("ate", "ate_sim3", "ate_se3", "rpe_10m", "path_length_m")}
+        summary["metrics"] = {k: metrics.get(k) for k in ("ate", "ate_sim3", "ate_se3", "rpe_10m", "path_length_m",
+                                                           "sim3_scale")}
     from sginit_ros.eval.plots import plot_trajectories
 
     plot_trajectories(out / "trajectory.png", {"estimate": traj.T_world_cam}, gt if has_gt else None,

@@ -45,6 +45,9 @@ def _add_run(sub):
     p.add_argument("--no-global-ba", dest="global_ba", action="store_const", const="none",
                    help="the same as --global-ba none")
     p.add_argument("--config", type=Path, default=None, help="YAML configuration (params.yaml form or bare tree)")
+    p.add_argument("--camera-height", type=float, default=None, metavar="M",
+                   help="the camera's height above the road in metres (KITTI: 1.65): metric trajectories and depth "
+                        "(config scale.camera_height_m)")
     p.add_argument("--view", action="store_true",
                    help="serve a live view for Foxglove while it runs (ws://foxglove.host:foxglove.port, "
                         "127.0.0.1:8765 by default)")
@@ -65,6 +68,8 @@ def _cmd_run(args) -> int:
         overrides["frontend.image_height"], overrides["frontend.image_width"] = args.size
     if args.crop is not None:
         overrides["frontend.crop_center_y"] = args.crop
+    if args.camera_height is not None:
+        overrides["scale.camera_height_m"] = args.camera_height
     cfg = with_global_ba(from_flat(overrides, base=cfg), args.global_ba)
     source = open_input(args)
     view = None

@@ -77,8 +77,10 @@ def trajectory_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> dict:
     for name, poses, kwargs in aligned:
         est = copy.deepcopy(_path(poses))
         try:
-            est.align(ref, **kwargs)
+            _, _, scale = est.align(ref, **kwargs)
             out[name] = _ape_rmse(ref, est)
+            if name == "ate_sim3":
+                out["sim3_scale"] = float(scale)  # ground truth per estimate unit: 1 for a metric estimate
         except geometry.GeometryException as exc:  # e.g. a perfectly straight trajectory
             out[name] = float("nan")
             out.setdefault("notes", []).append(f"{name}: {exc}")
