@@ -19,10 +19,10 @@ import statistics
 import time
 from pathlib import Path
 
-from sginit_ros.cli import GLOBAL_BA_PROFILES
-from sginit_ros.config import SginitConfig, from_flat
-from sginit_ros.eval.trajectory_metrics import trajectory_errors
+from sginit_ros.config import GLOBAL_BA_PROFILES, SginitConfig, from_flat
+from sginit_ros.cpu_info import machine_summary
 from sginit_ros.engine import build_vo
+from sginit_ros.eval.trajectory_metrics import trajectory_errors
 
 KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti_seq_a"
 
@@ -75,7 +75,7 @@ def main() -> None:
     for preset in args.presets:
         mine = [r for r in rows if r["sequence"].startswith(preset + "/")]
         summary[preset] = {k: statistics.median(r[k] for r in mine) for k in ("ate_sim3_pct", "ate_sim3", "fps")}
-    print(json.dumps({"size": f"{size[0]}x{size[1]}", "overrides": overrides, "sequences": rows,
+    print(json.dumps({"machine": machine_summary(), "size": f"{size[0]}x{size[1]}", "overrides": overrides, "sequences": rows,
                       "median_by_preset": summary,
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}, indent=2))
 

@@ -22,12 +22,13 @@ import numpy as np
 
 from ros_latency import rss_mb  # this folder's scripts: current RSS from /proc
 
+from sginit_ros.allocator import release_free_memory
 from sginit_ros.config import SginitConfig, from_flat
+from sginit_ros.cpu_info import machine_summary
 from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.engine import build_vo
-from sginit_ros.allocator import release_free_memory
+from sginit_ros.eval.trajectory_metrics import trajectory_errors
 
 
 def ping_pong(n: int, total: int) -> np.ndarray:
@@ -84,7 +85,7 @@ def main() -> None:
         first, last = checkpoints[0], checkpoints[-1]
         growth = {key: round((last[key] - first[key]) / (last["frames"] - first["frames"]) * 1000, 2)
                   for key in ("rss_mb", "rss_after_trim_mb")}
-    print(json.dumps({"sequence": f"{args.preset}/{args.seed}", "loop_frames": len(images), "frames": args.frames,
+    print(json.dumps({"machine": machine_summary(), "sequence": f"{args.preset}/{args.seed}", "loop_frames": len(images), "frames": args.frames,
                       "overrides": overrides, "live": args.live,
                       "checkpoints": checkpoints, "rss_growth_mb_per_1000_frames": growth,
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),

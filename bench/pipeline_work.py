@@ -26,6 +26,7 @@ import torch  # noqa: E402
 
 from sginit_ros.ablation import PRESETS, _Frames, _run_one  # noqa: E402
 from sginit_ros.config import SginitConfig  # noqa: E402
+from sginit_ros.cpu_info import machine_summary  # noqa: E402
 from sginit_ros.data.synthetic import SyntheticSource  # noqa: E402
 from sginit_ros.demo import DEMO_PRIORS  # noqa: E402
 from sginit_ros.modes import INIT_MODES, MODE_NAMES, resolve_auto  # noqa: E402
@@ -88,6 +89,8 @@ def main() -> None:
         out[f"fps_{args.threads}_threads"] / out[f"fps_bound_{args.threads}_cores"], 3)
     # the thread count changes no number
     out["ate_sim3_pct"] = sorted({row["ate_sim3_pct"] for rows in runs.values() for row in rows})
+    out["machine"] = machine_summary()
+    out["priors"] = {"precision": cfg.init.priors_precision, "runtime": cfg.init.priors_runtime}
     print(json.dumps(out, indent=2))
 
 

@@ -13,9 +13,9 @@ import time
 import numpy as np
 import torch
 
+from sginit_ros.cpu_info import cpu_has_native_bf16, machine_summary
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.demo import DEMO_PRIORS
-from sginit_ros.cpu_info import cpu_has_native_bf16
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import load_checkpoint
 
@@ -66,6 +66,7 @@ def main() -> None:
     result["bf16_inv_depth_median_rel_diff"] = round(float(((a - b).abs() / a).median()), 4)
     ta, tb = (nets[p].relative_pose(x[p][0], x[p][1])[0, :3, 3] for p in ("fp32", "bf16"))
     result["bf16_translation_rel_diff"] = round(float(np.linalg.norm(ta - tb) / max(np.linalg.norm(ta), 1e-12)), 4)
+    result["machine"] = machine_summary()
     print(json.dumps(result, indent=2))
 
 

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sginit_ros.cpu_info import machine_summary
+
 
 def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -113,13 +115,15 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     rclpy.shutdown()
     lat = np.array(latencies) if latencies else np.array([np.nan])
     live_ate, final = None, {}
-    if n_frames <= len(frames) and len(poses) > 10:  # (a looped drive has no single ground truth)
+    if gt is not None and n_frames <= len(frames) and len(poses) > 10:  # (a looped drive has no single truth)
         from sginit_ros.data.trajectory_io import tum_rows_to_matrices
 
         known = [(k, row) for k, row in poses if k is not None]
         live_ate = _ate_pct(gt[[k for k, _ in known]], tum_rows_to_matrices(np.array([row for _, row in known])))
         final = _final_trajectory_score(out_dir, sent, gt)
+    blocks = [round(float(np.median(lat[i:i + 1000])), 1) for i in range(0, len(latencies), 1000)]
     return {"rate_hz": rate, "frames_sent": n_frames, "odometry_received": len(latencies),
+            "latency_ms_median_per_1000": blocks,
             "images_received": int(diag.get("images", -1)),  # (sent - this: lost in transport, best effort)
             "drops": int(diag.get("queue_drops", -1)), "processed_fps": float(diag.get("fps", "nan")),
             "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
@@ -175,6 +179,7 @@ def main() -> None:
     frames = [src[i].image for i in range(len(src))]
     result = {"size": args.size, "drive": f"{args.preset} seed {args.seed}", "params": args.param,
               "runs": [run_rate(frames, src.gt_poses, src.K, r, args.frames, args.size, args.domain, args.param) for r in args.rates]}
+    result["machine"] = machine_summary()
     print(json.dumps(result, indent=2))
 
 

@@ -10,6 +10,7 @@ import statistics
 import tempfile
 import time
 
+from sginit_ros.cpu_info import machine_summary
 from sginit_ros.data.kitti_writer import write_synthetic_kitti
 from sginit_ros.geometry.camera import parse_size
 
@@ -35,6 +36,7 @@ def main() -> None:
         result[f"fps_workers{workers}_runs"] = [round(v, 2) for v in fps]
     result["speedup_vs_1_worker"] = round(result["fps_workers2"] / result["fps_workers1"], 2)
     result["goal_fps"] = 5.0
+    result["machine"] = machine_summary()
     print(json.dumps(result, indent=2))
 
 

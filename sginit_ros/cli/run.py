@@ -155,7 +155,13 @@ def _cmd_bench(args) -> int:
     rows = ablation.run_suite(suite, priors, cfg, progress=lambda m: print(m, file=sys.stderr), on_row=save,
                               kitti=args.kitti)
     summary = ablation.summarise(rows)
-    print(json.dumps({"suite": args.suite, "modes": list(suite.modes), "seeds": list(suite.seeds), "priors": priors,
+    from sginit_ros.cpu_info import machine_summary
+    from sginit_ros.modes import resolve_auto
+
+    init = resolve_auto(cfg).init
+    print(json.dumps({"machine": machine_summary(), "priors_precision": init.priors_precision,
+                      "priors_runtime": init.priors_runtime,
+                      "suite": args.suite, "modes": list(suite.modes), "seeds": list(suite.seeds), "priors": priors,
                       "output": str(out),
                       "summary": summary, "runs": rows}, indent=2))
     return 0
