@@ -1,0 +1,67 @@
+"""Pose covariance from the estimate: it follows the BA's information, grows along the path, and
+converts to REP 103/105's parent-frame form correctly."""
+import numpy as np
+import pytest
+
+from sginit_ros.config import FrontendConfig
+from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.frontend import covariance as cov
+from sginit_ros.frontend.vo import VisualOdometry
+from sginit_ros.geometry.lie import se3_exp
+
+import torch
+
+
+@pytest.fixture(scope="module")
+def run():
+    src = SyntheticSource("urban", frames=40, seed=101, size=(96, 320))
+    vo = VisualOdometry(FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2))
+    return vo, [vo.track(f) for f in src]
+
+
+def test_tracked_frames_carry_a_covariance_that_follows_the_estimate(run):
+    vo, results = run
+    tracked = [r for r in results if r.status.value == "tracking"]
+    assert tracked and all(r.covariance is not None and r.relative_covariance is not None for r in tracked)
+    for r in tracked:
+        c = r.covariance
+        assert np.allclose(c, c.T, atol=1e-12 * np.abs(c).max()) and np.linalg.eigvalsh(c).min() > -1e-12
+    position = [float(np.trace(cov.ros_pose_covariance(r.T_world_cam, r.covariance)[:3, :3])) for r in tracked]
+    assert len(set(np.round(position, 12))) > len(tracked) // 2  # not a constant chosen by state
+    kf = [vo.keyframes[k] for k in sorted(vo.keyframes) if vo.keyframes[k].cov_world is not None]
+    traces = [float(np.trace(k.cov_world[:3, :3])) for k in kf]
+    assert len(kf) >= 8 and all(b >= a - 1e-15 for a, b in zip(traces, traces[1:]))  # dead reckoning grows
+    assert traces[-1] > traces[len(traces) // 2] > 0
+    # a frame's own part is the smaller one: it rides on its keyframe's
+    r = tracked[-1]
+    assert np.trace(r.relative_covariance) < np.trace(r.covariance)
+
+
+def test_less_information_means_more_covariance():
+    info = np.diag([4.0, 4, 4, 9, 9, 9])
+    c1 = cov.block_covariance(np.kron(np.eye(2), info), 1, 1.0)
+    c2 = cov.block_covariance(np.kron(np.eye(2), info / 4), 1, 1.0)
+    assert np.allclose(c1, np.linalg.inv(info)) and np.allclose(c2, 4 * c1)
+    assert np.allclose(cov.block_covariance(np.kron(np.eye(2), info), 1, 2.0), 4 * c1)  # flow_sigma^2
+
+
+def test_parent_frame_conversion_matches_perturbed_poses():
+    """Sampled left perturbations of T_world_cam in the world frame, measured as ROS does (position in
+    the parent frame, rotation about its axes), have the covariance ros_pose_covariance says."""
+    rng = np.random.default_rng(0)
+    T = se3_exp(torch.tensor([3.0, -1.0, 2.0, 0.2, -0.4, 0.1], dtype=torch.float64)).numpy()
+    A = rng.standard_normal((6, 6)) * 0.01
+    C = A @ A.T
+    xi = rng.multivariate_normal(np.zeros(6), C, 20000)
+    from scipy.spatial.transform import Rotation
+
+    samples = []
+    for x in xi:
+        Tp = se3_exp(torch.from_numpy(x)).numpy() @ T
+        dphi = Rotation.from_matrix(Tp[:3, :3] @ T[:3, :3].T).as_rotvec()
+        samples.append(np.concatenate([Tp[:3, 3] - T[:3, 3], dphi]))
+    empirical = np.cov(np.array(samples).T)
+    def off(a):  # relative; 20,000 samples leave about 1% of sampling noise
+        return np.linalg.norm(a - empirical) / np.linalg.norm(empirical)
+    assert off(cov.ros_pose_covariance(T, C)) < 0.03
+    assert off(C) > 0.3  # (the lever arm matters here)
