@@ -28,7 +28,7 @@ from sginit_ros.ablation import PRESETS, _Frames, _run_one  # noqa: E402
 from sginit_ros.config import SginitConfig  # noqa: E402
 from sginit_ros.cpu_info import machine_summary  # noqa: E402
 from sginit_ros.data.synthetic import SyntheticSource  # noqa: E402
-from sginit_ros.demo import DEMO_PRIORS  # noqa: E402
+from sginit_ros.priors.shipped import DEMO_PRIORS  # noqa: E402
 from sginit_ros.modes import INIT_MODES, MODE_NAMES, resolve_auto  # noqa: E402
 from sginit_ros.priors.api import Priors  # noqa: E402
 

@@ -15,7 +15,7 @@ import torch
 
 from sginit_ros.cpu_info import cpu_has_native_bf16, machine_summary
 from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.demo import DEMO_PRIORS
+from sginit_ros.priors.shipped import DEMO_PRIORS
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import load_checkpoint
 

@@ -103,18 +103,20 @@ def _run_one(drive: _Frames, cfg: SginitConfig, priors) -> dict:
 def run_suite(suite: Suite, priors: dict[str, str], cfg: SginitConfig | None = None, progress=None,
               on_row=None, kitti: Path | None = None) -> list[dict]:
     """Rows (sequence, mode, priors label, metrics). Modes that need priors run
-    once per checkpoint; the prior-free modes run once. on_row(rows) after each run
+    once per checkpoint (none given: the shipped default, labelled 'shipped'); the prior-free
+    modes run once. on_row(rows) after each run
     (so an interrupted hour-long suite keeps what it measured). kitti: the kitti_seq_a folder."""
     from sginit_ros.engine import set_engine_threads
     from sginit_ros.modes import resolve_auto
     from sginit_ros.priors.api import Priors
+    from sginit_ros.priors.shipped import DEFAULT_PRIORS
 
     cfg = cfg or SginitConfig()
     resolved = resolve_auto(cfg)  # (each run resolves its mode's own frontend values)
     set_engine_threads(resolved)  # as `sginit run`
     needs = [m for m in suite.modes if INIT_MODES[m].needs_priors]
     if needs and not priors:
-        raise DataError(f"modes {', '.join(needs)} need --priors LABEL=CKPT")
+        priors = {"shipped": str(DEFAULT_PRIORS)}
     loaded = {label: Priors.from_file(path, cfg.device, resolved.init.priors_precision, resolved.init.priors_runtime)
               for label, path in priors.items()}
     size = (cfg.frontend.image_height, cfg.frontend.image_width)

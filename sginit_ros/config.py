@@ -118,7 +118,7 @@ DEFAULT_GLOBAL_BA = "fast"  # what `sginit run` and the demo finish with unless 
 @dataclass
 class InitConfig:
     mode: str = "default"  # one of sginit_ros.modes.MODE_NAMES
-    priors_path: str = ""  # checkpoint file for the priors (sginit modes)
+    priors_path: str = ""  # checkpoint file for the priors modes; empty: the shipped default (priors/shipped.py)
     priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
     # (AVX512-BF16 or AMX), else fp32 (emulated bf16 is slower)
     priors_runtime: str = "auto"  # torch | onnxruntime | auto = onnxruntime for fp32 on a CPU, else torch

@@ -23,10 +23,10 @@ from sginit_ros.data.bag_writer import write_frames_to_bag
 from sginit_ros.data.kitti import KittiOdometry
 from sginit_ros.data.kitti_writer import write_synthetic_kitti
 from sginit_ros.eval.photometric import perturbation, warp_error
+from sginit_ros.priors.shipped import DEMO_PRIORS
 
 DEMO_PRESET = "turns"  # starts with a sharp turn at speed: the case SG-Init is for
 DEMO_SEED = 9001  # held out: no benchmark or training uses it
-DEMO_PRIORS = Path(__file__).resolve().parent / "models" / "demo_priors.pt"
 
 
 @contextmanager

@@ -3,6 +3,8 @@ vo_node alike: its priors (loaded once), its initializer and facade (the modes' 
 sginit_ros/modes.py), and torch's thread count."""
 from __future__ import annotations
 
+from pathlib import Path
+
 from sginit_ros.data.frame import DataError
 from sginit_ros.modes import init_mode, resolve_auto
 
@@ -13,11 +15,14 @@ def load_priors(cfg):
         return None
     from sginit_ros.priors.api import Priors
 
-    if not cfg.init.priors_path:
-        raise DataError(f"init mode {cfg.init.mode!r} needs a priors checkpoint: pass --priors CKPT "
-                        "(config init.priors_path)")
+    from sginit_ros.priors.shipped import resolve_priors_path
+
+    path = resolve_priors_path(cfg.init.priors_path)
+    if not cfg.init.priors_path and not Path(path).is_file():
+        raise DataError(f"init mode {cfg.init.mode!r} needs a priors checkpoint and this install has no "
+                        f"shipped one at {path}: pass --priors CKPT (config init.priors_path)")
     cfg = resolve_auto(cfg)
-    return Priors.from_file(cfg.init.priors_path, cfg.device, cfg.init.priors_precision, cfg.init.priors_runtime)
+    return Priors.from_file(path, cfg.device, cfg.init.priors_precision, cfg.init.priors_runtime)
 
 
 def set_engine_threads(cfg) -> None:

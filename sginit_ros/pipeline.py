@@ -19,6 +19,7 @@ from sginit_ros.data.frame import DataError
 from sginit_ros.data.trajectory_io import write_trajectory
 from sginit_ros.engine import build_vo, set_engine_threads
 from sginit_ros.modes import init_mode, resolve_auto
+from sginit_ros.priors.shipped import resolve_priors_path
 
 
 def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None, view=None):
@@ -99,7 +100,7 @@ def run_pipeline(source, output: Path | Callable[[], Path], cfg: SginitConfig, p
     if adapt_steps:
         from sginit_ros.training.adapt import adapt_priors
 
-        adaptation = adapt_priors(source, cfg.init.priors_path, out / "adapted_priors.pt", adapt_steps,
+        adaptation = adapt_priors(source, resolve_priors_path(cfg.init.priors_path), out / "adapted_priors.pt", adapt_steps,
                                   cfg.device, log=log or (lambda _m: None))
         cfg = replace(cfg, init=replace(cfg.init, priors_path=str(out / "adapted_priors.pt")))
         vo = build_vo(cfg)

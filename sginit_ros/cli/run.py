@@ -29,7 +29,7 @@ def _add_run(sub):
     add_input_arguments(p, INPUT_KINDS)
     add_output_arguments(p, "results", "run")
     p.add_argument("--init", default=None, choices=list(MODE_NAMES), help="initialisation mode (config init.mode)")
-    p.add_argument("--priors", default=None, help="priors checkpoint (sginit modes)")
+    p.add_argument("--priors", default=None, help="priors checkpoint (priors modes; default: the shipped one)")
     p.add_argument("--size", type=size_type, default=None, help="working HEIGHTxWIDTH (config frontend.image_*)")
     p.add_argument("--crop", type=float, default=None, metavar="Y",
                    help="crop inputs of another aspect ratio to the working one, rows centred at this fraction of the "
@@ -125,7 +125,8 @@ def _add_bench(sub):
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--suite", choices=sorted(SUITES), default="quick")
     p.add_argument("--priors", nargs="*", default=[], metavar="LABEL=CKPT",
-                   help="checkpoints to compare, e.g. guided=a.pt unguided=b.pt (a bare path is labelled 'priors')")
+                   help="checkpoints to compare, e.g. guided=a.pt unguided=b.pt (a bare path is labelled 'priors'; "
+                        "none: the shipped one, labelled 'shipped')")
     p.add_argument("--modes", nargs="+", default=None, choices=MODE_NAMES, metavar="MODE",
                    help="run only these init modes (default: the suite's); one of " + ", ".join(MODE_NAMES))
     p.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",

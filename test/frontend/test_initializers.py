@@ -26,7 +26,13 @@ def _cfg(mode, path=""):
                       "frontend.window_keyframes": 4}, base=SginitConfig())
 
 
-def test_prior_modes_need_a_checkpoint_and_unknown_modes_are_rejected():
+def test_prior_modes_default_to_the_shipped_checkpoint_and_unknown_modes_are_rejected(monkeypatch, tmp_path):
+    from sginit_ros.engine import load_priors
+    from sginit_ros.priors import shipped
+
+    if shipped.DEFAULT_PRIORS.is_file():
+        assert load_priors(_cfg("sginit")).meta == Priors.from_file(shipped.DEFAULT_PRIORS).meta
+    monkeypatch.setattr(shipped, "DEFAULT_PRIORS", tmp_path / "absent.pt")  # an install without it
     with pytest.raises(DataError, match="needs a priors checkpoint"):
         build_vo(_cfg("sginit"))
     with pytest.raises(Exception, match="init.mode"):
