@@ -67,7 +67,7 @@ vo_node:
       covariance_scale_sigma: 0.02   # relative scale uncertainty of each keyframe step
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
-      priors_path: ''        # priors checkpoint (sginit modes)
+      priors_path: ''        # priors checkpoint (priors modes; empty: the shipped one)
       priors_precision: auto  # fp32 | bf16 | auto: bf16 on a CPU with native bf16 (AVX512-BF16 or AMX), else fp32
       priors_runtime: auto    # torch | onnxruntime | auto: onnxruntime for fp32 on a CPU, else torch
     output:
