@@ -100,8 +100,8 @@ def run_pipeline(source, output: Path | Callable[[], Path], cfg: SginitConfig, p
     if adapt_steps:
         from sginit_ros.training.adapt import adapt_priors
 
-        adaptation = adapt_priors(source, resolve_priors_path(cfg.init.priors_path), out / "adapted_priors.pt", adapt_steps,
-                                  cfg.device, log=log or (lambda _m: None))
+        adaptation = adapt_priors(source, resolve_priors_path(cfg.init.priors_path), out / "adapted_priors.pt",
+                                  adapt_steps, cfg.device, log=log or (lambda _m: None))
         cfg = replace(cfg, init=replace(cfg.init, priors_path=str(out / "adapted_priors.pt")))
         vo = build_vo(cfg)
     (out / "config.yaml").write_text(dump_yaml(cfg))

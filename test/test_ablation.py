@@ -24,8 +24,9 @@ def test_suite_runs_each_mode_once_per_checkpoint_and_summarises(tmp_path):
         assert r["failed"] == (r["ate_sim3_pct"] > ablation.FAILURE_PCT or r["lost_frames"] > 0) and r["fps"] > 0
     table = ablation.markdown_table(ablation.summarise(rows))
     assert table.count("\n") == 2 + 3 and "| urban | posenet_only | b | 1 |" in table
-    with pytest.raises(DataError, match="need --priors"):
-        ablation.run_suite(suite, {}, cfg)
+    # no checkpoint given: the priors modes run with the shipped one
+    shipped = ablation.run_suite(ablation.Suite(("urban",), (1,), 6, ("posenet_only",), False), {}, cfg)
+    assert [(r["mode"], r["priors"]) for r in shipped] == [("posenet_only", "shipped")]
 
 
 def test_summary_takes_medians_and_counts_failures():

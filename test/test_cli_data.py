@@ -115,8 +115,11 @@ def test_run_profiles_and_refusals(synth_dir, tmp_path, capsys):
     with pytest.raises(SystemExit) as wrong:
         main([*args, "--out", str(tmp_path / "gba0"), "--global-ba", "quick"])
     assert wrong.value.code == 2 and "fast" in capsys.readouterr().err
-    assert main(["run", "--input", str(out), "--out", str(tmp_path / "r2"), "--init", "sginit"]) == 2
-    assert "priors" in capsys.readouterr().err and not (tmp_path / "r2").exists()  # (no folder left behind)
+    missing = tmp_path / "missing.pt"
+    assert main(["run", "--input", str(out), "--out", str(tmp_path / "r2"), "--init", "sginit",
+                 "--priors", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and err.count("\n") == 1 and not (tmp_path / "r2").exists()  # (no folder left)
     # without --out: a new timestamped folder under --results-root, and latest pointing at it
     capsys.readouterr()
     assert main([*args, "--results-root", str(tmp_path / "results")]) == 0

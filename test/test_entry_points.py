@@ -47,10 +47,12 @@ def test_sginit_without_command_fails(venv_bin):
     assert "COMMAND" in out.stderr or "required" in out.stderr
 
 
-def test_run_with_a_prior_mode_and_no_checkpoint_fails_clearly(venv_bin, tmp_path, kitti_seq_a):
+def test_run_with_a_missing_checkpoint_fails_clearly(venv_bin, tmp_path, kitti_seq_a):
+    missing = tmp_path / "nowhere.pt"
     out = subprocess.run([str(venv_bin / "sginit"), "run", "--input", str(kitti_seq_a), "--out", str(tmp_path / "o"),
-                          "--init", "sginit"], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and "priors checkpoint" in out.stderr and "Traceback" not in out.stderr
+                          "--init", "sginit", "--priors", str(missing)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and str(missing) in out.stderr and "Traceback" not in out.stderr
+    assert out.stderr.count("\n") == 1 and not (tmp_path / "o").exists()
 
 
 def test_vo_node_with_an_unreadable_priors_file_fails_clearly(venv_bin, tmp_path):

@@ -9,20 +9,29 @@ from contextlib import contextmanager
 
 @contextmanager
 def progress(total: int, desc: str):
-    """A progress bar on stderr; without a terminal (a log, CI) a line when the stage starts and one
-    when it ends. Yields a per-frame callback."""
+    """A progress bar on stderr; without a terminal (a log, CI) a line when the first frame is done
+    and one when the stage ends. Nothing before the first frame, so that a refusal (an existing
+    output, a broken checkpoint) stays the one line the user sees. Yields a per-frame callback."""
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True, disable=None)
+    bar = None
     t0 = time.perf_counter()
-    if bar.disable:
-        print(f"{desc}: {total} frames ...", file=sys.stderr, flush=True)
+
+    def step(_i):
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True, disable=None)
+            if bar.disable:
+                print(f"{desc}: {total} frames ...", file=sys.stderr, flush=True)
+        bar.update(1)
+
     try:
-        yield lambda _i: bar.update(1)
+        yield step
     finally:
-        bar.close()
-        if bar.disable:
-            print(f"{desc}: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+        if bar is not None:
+            bar.close()
+            if bar.disable:
+                print(f"{desc}: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
 
 
 def size_type(text: str) -> tuple[int, int]:

@@ -11,6 +11,7 @@ from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
+from sginit_ros.backend.global_ba import refine_globally
 from sginit_ros.backend.scale import path_length, scaled_about_first
 from sginit_ros.frontend.types import Status
 from sginit_ros.frontend.vo import VisualOdometry
@@ -189,7 +190,12 @@ def test_retired_keyframes_keep_their_image_only_within_the_global_ba_reach(urba
     assert kept == retired[-2:]
     assert all(live.keyframes[k].disp is not None for k in kept)
     assert all(live.keyframes[k].disp is None for k in retired[:-2])
-    assert live.refine_globally() is not None
+    # the retired ones it kept are refined with the active window (a reach past the window)
+    reach = replace(live.cfg, global_ba_keyframes=len(live.active) + len(kept))
+    before = {k: live.keyframes[k].G.clone() for k in kept}
+    assert refine_globally(live.graph, live.operator, reach, live.K_ba) is not None
+    assert torch.equal(live.keyframes[kept[0]].G, before[kept[0]])  # the oldest holds the gauge
+    assert all(not torch.equal(live.keyframes[k].G, before[k]) for k in kept[1:])
 
 
 def test_background_mapping_queues_keyframes_for_the_mapper(urban):
