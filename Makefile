@@ -6,6 +6,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 PIP_FLAGS := -q --disable-pip-version-check
 PYTEST_ARGS ?=
+# Two pytest workers, one per core; each test file stays on one worker (its fixtures are built once).
+TEST_WORKERS ?= -n 2 --dist loadfile
 
 .PHONY: demo test test-fast venv clean
 
@@ -22,11 +24,11 @@ demo: $(STAMP)
 	$(VENV)/bin/sginit demo
 
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(TEST_WORKERS) $(PYTEST_ARGS)
 
 # Everything but the tests marked slow.
 test-fast: $(STAMP)
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest $(TEST_WORKERS) -m "not slow" $(PYTEST_ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -37,6 +37,10 @@ def pytest_configure(config):
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # one worker per core (make test runs two): a worker's own thread pools would only
+        # compete with the other worker's (set before torch is imported; subprocesses inherit it)
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def pytest_report_header(config):
