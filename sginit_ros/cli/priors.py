@@ -1,4 +1,4 @@
-"""`sginit train`, `eval-depth`, `zero-shot-sim` and `import-priors`: the priors' commands."""
+"""`sginit train`, `eval-depth`, `depth-png`, `zero-shot-sim` and `import-priors`: the priors' commands."""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from sginit_ros.cli.common import intrinsics_type, size_type
+from sginit_ros.cli.common import add_input_arguments, intrinsics_type, open_input, size_type
 from sginit_ros.data.frame import DataError
 
 
@@ -138,6 +138,42 @@ def _cmd_eval_depth(args) -> int:
     return 0
 
 
+def _add_depth_png(sub):
+    p = sub.add_parser("depth-png", help="a figure of DepthNet's inverse depth on some frames of a recording",
+                       description="Write a PNG with one row per frame: the image at the checkpoint's working "
+                                   "size (after --crop) and DepthNet's inverse depth. For recordings without "
+                                   "ground truth, to look at what the priors see.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_input_arguments(p, "any recording `sginit run` takes")
+    p.add_argument("--priors", default=None, help="checkpoint (default: the shipped one)")
+    p.add_argument("--frames", type=int, nargs="+", default=None, metavar="N",
+                   help="frame indices (default: five spread over the recording)")
+    p.add_argument("--crop", type=float, default=-1.0, metavar="Y",
+                   help="the crop the priors were trained with (as `sginit train --crop`); -1: resize as they are")
+    p.add_argument("--out", required=True, type=Path, help="new PNG file")
+    p.set_defaults(func=_cmd_depth_png)
+
+
+def _cmd_depth_png(args) -> int:
+    from sginit_ros.eval.plots import plot_prior_depth
+    from sginit_ros.priors.api import Priors
+    from sginit_ros.priors.shipped import resolve_priors_path
+
+    if args.out.exists():
+        raise DataError(f"{args.out} exists; choose a new file")
+    if not (args.crop == -1 or 0 <= args.crop <= 1):
+        raise DataError(f"--crop must be in [0, 1] or -1, got {args.crop}")
+    priors = Priors.from_file(resolve_priors_path(args.priors))
+    source = open_input(args)
+    n = len(source)
+    frames = args.frames or sorted({round(k * (n - 1) / 4) for k in range(5)})
+    drawn = plot_prior_depth(args.out, priors, source, frames, (priors.meta.height, priors.meta.width), args.crop)
+    if not drawn:
+        raise DataError(f"none of the frames {frames} is in the recording ({n} frames)")
+    print(json.dumps({"out": str(args.out), "frames": drawn}, indent=2))
+    return 0
+
+
 def _add_zero_shot_sim(sub):
     p = sub.add_parser("zero-shot-sim", help="SIMULATED zero-shot pseudo-depth from ground truth (benchmarks/tests)",
                        description="Write one disparity .npy per frame made from ground-truth depth: unknown scale "
@@ -188,5 +224,6 @@ def _cmd_import(args) -> int:
 def add_commands(sub) -> None:
     _add_train(sub)
     _add_eval_depth(sub)
+    _add_depth_png(sub)
     _add_zero_shot_sim(sub)
     _add_import(sub)

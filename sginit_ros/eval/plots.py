@@ -43,3 +43,31 @@ def plot_trajectories(path: Path, estimates: dict[str, np.ndarray], gt: np.ndarr
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def plot_prior_depth(path: Path, priors, source, frames: list[int], size: tuple[int, int],
+                     crop_center_y: float = -1.0) -> list[int]:
+    """One row per frame: the image as the priors see it (working size, crop applied) beside
+    DepthNet's inverse depth, for a person to look at. Returns the frames drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sginit_ros.data.frame import fit_frame
+
+    frames = [i for i in frames if 0 <= i < len(source)]
+    fig, axes = plt.subplots(len(frames), 2, figsize=(12, 2.0 * len(frames)), squeeze=False)
+    for row, i in zip(axes, frames):
+        image = fit_frame(source[i], size, crop_center_y).image
+        inv = priors.inv_depth(image)[0, 0].numpy()
+        row[0].imshow(image, cmap="gray" if image.ndim == 2 else None, aspect="auto")
+        row[0].set_title(f"frame {i}", fontsize=9)
+        row[1].imshow(inv, cmap="magma", aspect="auto")
+        row[1].set_title("DepthNet inverse depth (prior's scale)", fontsize=9)
+        for ax in row:
+            ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return frames

@@ -48,3 +48,24 @@ def test_eval_depth_cli_prints_metrics(tiny_synth, shared_data, tmp_path, venv_b
     bad = subprocess.run([str(venv_bin / "sginit"), "eval-depth", "--priors", str(tmp_path / "nope.pt"), "--input",
                           str(tiny_synth)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "does not exist" in bad.stderr
+
+
+def test_depth_png_draws_the_priors_view_of_a_recording_without_ground_truth(tmp_path, capsys):
+    """A folder of plain frames (no depth, no poses), 4:3 like malaga07, cropped as in training."""
+    import cv2
+    from matplotlib.image import imread
+
+    from sginit_ros.cli import main
+    from sginit_ros.data.synthetic import SyntheticSource
+
+    folder = tmp_path / "frames"
+    (folder / "images").mkdir(parents=True)
+    for frame in SyntheticSource("urban", frames=3, seed=1, size=(240, 320)):
+        cv2.imwrite(str(folder / "images" / f"{frame.index:04d}.png"), frame.image[..., ::-1])
+    np.savetxt(folder / "K.txt", np.array([[200.0, 0, 160], [0, 200.0, 120], [0, 0, 1]]))
+    out = tmp_path / "depth.png"
+    args = ["depth-png", "--input", str(folder), "--frames", "0", "2", "7", "--crop", "0.6", "--out", str(out)]
+    assert main(args) == 0
+    assert json.loads(capsys.readouterr().out)["frames"] == [0, 2]  # 7 is past the end
+    assert imread(out).shape[0] > imread(out).shape[1] / 4  # two rows of panels
+    assert main(args) == 2 and "exists" in capsys.readouterr().err  # never overwritten
