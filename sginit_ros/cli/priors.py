@@ -103,12 +103,12 @@ def _add_eval_depth(sub):
     p = sub.add_parser("eval-depth", help="depth (and pose) metrics of a priors checkpoint against ground truth",
                        description="Print JSON: abs_rel, sq_rel, rmse, delta1 (median scaling per image, 80 m cap) "
                                    "over frames with ground-truth depth (sginit synth folders, RGB-D folders); "
-                                   "where the input has ground-truth poses too, 'pose': PoseNet's median "
+                                   "where the input has ground-truth poses (also without depth: KITTI), 'pose': PoseNet's median "
                                    "frame-to-frame rotation error, translation direction error and translation "
                                    "scale, and 'pose_over_depth_scale' (1 = the two priors share one scale).",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--priors", required=True)
-    p.add_argument("--input", required=True, nargs="+", help="folders with ground-truth depth")
+    p.add_argument("--input", required=True, nargs="+", help="folders with ground-truth depth and/or poses")
     p.add_argument("--stride", type=int, default=1, help="evaluate every N-th frame")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_cmd_eval_depth)
@@ -124,15 +124,22 @@ def _cmd_eval_depth(args) -> int:
     results = {}
     for path in args.input:
         source = open_source(Path(path))
-        results[path] = evaluate_depth(priors, source, stride=max(1, args.stride))
-        if getattr(source, "gt_poses", None) is not None:
+        has_poses = getattr(source, "gt_poses", None) is not None
+        if not getattr(source, "has_depth", False) and not has_poses:
+            raise DataError(f"{path} has neither ground-truth depth nor poses to evaluate against")
+        # a recording with poses only (kitti_seq_a) gets the pose section alone
+        results[path] = (evaluate_depth(priors, source, stride=max(1, args.stride))
+                         if getattr(source, "has_depth", False) else {})
+        if has_poses:
             pose = evaluate_pose(priors, source, stride=max(1, args.stride))
             results[path]["pose"] = pose
-            results[path]["pose_over_depth_scale"] = pose["median_scale"] / results[path]["median_scale"]
-    if len(results) > 1:
+            if "median_scale" in results[path]:
+                results[path]["pose_over_depth_scale"] = pose["median_scale"] / results[path]["median_scale"]
+    with_depth = {k: r for k, r in results.items() if "abs_rel" in r}
+    if len(with_depth) > 1:
         keys = ("abs_rel", "sq_rel", "rmse", "delta1")
-        n = sum(r["frames"] for r in results.values())
-        results["mean"] = {k: sum(r[k] * r["frames"] for r in results.values()) / n for k in keys}
+        n = sum(r["frames"] for r in with_depth.values())
+        results["mean"] = {k: sum(r[k] * r["frames"] for r in with_depth.values()) / n for k in keys}
         results["mean"]["frames"] = n
     print(json.dumps(results if len(results) > 1 else results[args.input[0]], indent=2))
     return 0

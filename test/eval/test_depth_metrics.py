@@ -45,6 +45,13 @@ def test_eval_depth_cli_prints_metrics(tiny_synth, shared_data, tmp_path, venv_b
     out = json.loads(proc.stdout)
     assert set(out["mean"]) >= {"abs_rel", "sq_rel", "rmse", "delta1"}
     assert out[str(tiny_synth)]["frames"] == 4 and out["mean"]["abs_rel"] > 0
+    # poses without depth (kitti_seq_a): the pose section alone
+    kitti = subprocess.run([str(venv_bin / "sginit"), "eval-depth", "--priors", str(path), "--input",
+                            str(shared_data / "kitti_seq_a"), "--stride", "10"], capture_output=True, text=True,
+                           timeout=180)
+    assert kitti.returncode == 0, kitti.stderr
+    pose = json.loads(kitti.stdout)["pose"]
+    assert pose["pairs"] == 5 and pose["rot_gt_deg"] > 0 and "abs_rel" not in json.loads(kitti.stdout)
     bad = subprocess.run([str(venv_bin / "sginit"), "eval-depth", "--priors", str(tmp_path / "nope.pt"), "--input",
                           str(tiny_synth)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "does not exist" in bad.stderr
