@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Fine-tunes the shipped demo priors on real video (the Malaga extract in ../shared/data/malaga07)
-# together with the synthetic drives they were trained on, in two stages like the demo recipe:
-# Stage 1 (DepthNet + PoseNet, from sginit_ros/models/demo_priors.pt): 2 epochs over malaga07
-#   (no guidance: nothing to make it from without downloads) and the ten synthetic training drives
-#   (with their simulated zero-shot guidance), mixed in every batch.
-# Stage 2 (a fresh PoseNet against stage 1's fixed DepthNet, so that its translation takes that
-#   DepthNet's scale): 200 steps, then one more epoch from there.
+# together with the synthetic drives they were trained on: DepthNet + PoseNet from
+# sginit_ros/models/demo_priors.pt, 2 epochs over malaga07 (no guidance: nothing to make it from
+# without downloads) and the ten synthetic training drives (with their simulated zero-shot
+# guidance), mixed in every batch; 2048 steps, about 50 min on 2 idle cores (1.4 s a step).
+# No second stage: the demo recipe's fresh PoseNet against a fixed DepthNet was needed because its
+# from-scratch PoseNet collapsed; this one starts from that trained PoseNet and keeps its scale.
 # Malaga's 640x480 frames are cropped to the working aspect ratio (a 640x192 band centred at 0.64
 # of the height, where the horizon is) and resized to 96x320; run the engine on malaga07 with the
 # same crop: `sginit run --input ../shared/data/malaga07 --crop 0.64`. kitti_seq_a is never
@@ -28,10 +28,8 @@ for preset in urban turns fast dynamic lowtexture; do
     inputs+=("$d"); guides+=("$z")
   done
 done
-stage1=$work/real_stage1.pt; stage2a=$work/real_stage2a.pt
 common=(--input "${inputs[@]}" --size 96x320 --crop 0.64 --batch 4 --lr 1e-4 "${threads[@]}")
-$sginit train "${common[@]}" --zero-shot "${guides[@]}" --si-weight 0.5 --epochs 2 --init-from "$start" \
-  --seed 0 --half --out "$stage1"
-$sginit train "${common[@]}" --epochs 1 --max-steps 200 --init-from "$stage1" --freeze-depth --new-pose \
-  --seed 0 --out "$stage2a"
-$sginit train "${common[@]}" --epochs 1 --init-from "$stage2a" --freeze-depth --seed 1 --half --out "$out"
+# an interrupted run continues from its .resume.pt
+resume=(--init-from "$start"); [ -f "${out%.pt}.resume.pt" ] && resume=(--resume "${out%.pt}.resume.pt")
+$sginit train "${common[@]}" --zero-shot "${guides[@]}" --si-weight 0.5 --epochs 2 "${resume[@]}" \
+  --seed 0 --half --out "$out"
