@@ -30,7 +30,8 @@ class Client:
         end = time.monotonic() + timeout
         while True:
             try:
-                self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=2)
+                # legacy=True: a connection held open across calls, not a with-block
+                self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=2, legacy=True)
                 break
             except OSError:
                 if time.monotonic() > end:
