@@ -47,31 +47,34 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--size", default="192x640")
-    ap.add_argument("--sigmas", nargs="+", default=None, metavar="FLOW,SCALE",
-                   help="covariance_flow_sigma_px,covariance_scale_sigma settings (default: the config's)")
+    ap.add_argument("--sigmas", nargs="+", default=None, metavar="FLOW,SCALE,HEADING",
+                   help="covariance_flow_sigma_px,covariance_scale_sigma,covariance_heading_sigma settings "
+                        "(default: the config's)")
     args = ap.parse_args()
     h, w = (int(v) for v in args.size.split("x"))
     defaults = SginitConfig().frontend
     settings = [tuple(float(v) for v in s.split(",")) for s in args.sigmas] if args.sigmas else \
-        [(defaults.covariance_flow_sigma_px, defaults.covariance_scale_sigma)]
+        [(defaults.covariance_flow_sigma_px, defaults.covariance_scale_sigma, defaults.covariance_heading_sigma)]
+    if any(len(s) != 3 for s in settings):
+        ap.error("--sigmas takes FLOW,SCALE,HEADING triples")
     runs = []
     for preset in args.presets:
         for seed in args.seeds:
             src = SyntheticSource(preset, frames=args.frames, seed=seed, size=(h, w))
             frames = list(src)
             row = {"drive": f"{preset}/{seed}"}
-            for flow, scale in settings:
+            for flow, scale, heading in settings:
                 cfg = from_flat({"frontend.image_height": h, "frontend.image_width": w,
-                                 "frontend.covariance_flow_sigma_px": flow, "frontend.covariance_scale_sigma": scale},
-                                base=SginitConfig())
+                                 "frontend.covariance_flow_sigma_px": flow, "frontend.covariance_scale_sigma": scale,
+                                 "frontend.covariance_heading_sigma": heading}, base=SginitConfig())
                 vo = build_vo(cfg)
                 results = [vo.track(f) for f in frames]
-                row[f"{flow:g},{scale:g}"] = coverage(results, src.gt_poses)
+                row[f"{flow:g},{scale:g},{heading:g}"] = coverage(results, src.gt_poses)
             runs.append(row)
             print(json.dumps(row), flush=True)
     summary = {}
-    for flow, scale in settings:
-        key = f"{flow:g},{scale:g}"
+    for flow, scale, heading in settings:
+        key = f"{flow:g},{scale:g},{heading:g}"
         summary[key] = {p: statistics.median(r[key]["inside_2sigma"] for r in runs if r["drive"].startswith(p + "/"))
                         for p in args.presets}
     print(json.dumps({"machine": machine_summary(), "frames": args.frames, "size": args.size,

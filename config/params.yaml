@@ -65,6 +65,7 @@ vo_node:
       scale_anchor_gain: -1.0  # 0-1: each window BA's map is rescaled by this power of its scale drift against DepthNet's (0 = off; -1 = auto: 0.05 for sginit, else 0)
       covariance_flow_sigma_px: 1.0  # flow noise per unit confidence (BA px): scales the pose covariance
       covariance_scale_sigma: 0.02   # relative scale uncertainty of each keyframe step
+      covariance_heading_sigma: 0.2  # heading uncertainty of each keyframe step per radian it turns
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (priors modes; empty: the shipped one)

@@ -183,7 +183,7 @@ class Mapper:
     def _assign_covariances(self, job: MappingJob, result: MappingResult) -> None:
         """The keyframes optimised for the first time get their covariance (frontend/covariance.py):
         their predecessor's, plus their own relative one from the window's information, plus the
-        step's scale drift."""
+        step's scale and heading drift."""
         g, cfg = self.graph, self.cfg
         info = result.report.pose_information if result.report is not None else None
         slot = {int(n): m for m, n in enumerate(result.report.free)} if info is not None else {}
@@ -196,7 +196,8 @@ class Mapper:
                     else np.zeros((6, 6))  # (a gauge pose: the map is defined from it)
                 kf.cov_step = covariance.camera_to_world(T, rel) + (
                     np.zeros((6, 6)) if prev is None else
-                    covariance.step_scale_covariance(prev[1][:3, 3], T[:3, 3], cfg.covariance_scale_sigma))
+                    covariance.step_scale_covariance(prev[1][:3, 3], T[:3, 3], cfg.covariance_scale_sigma)
+                    + covariance.step_heading_covariance(prev[1], T, cfg.covariance_heading_sigma))
                 kf.cov_world = kf.cov_step + (np.zeros((6, 6)) if prev is None else prev[0])
             prev = (kf.cov_world, T)
 

@@ -5,7 +5,10 @@ information the flows give on the free poses, in units of one unit-weight flow r
 A new keyframe's relative covariance is its block's inverse (the others held: its uncertainty
 against the keyframes it is tied to) times flow_sigma_px^2, the flow's noise per unit weight.
 A monocular map's scale also drifts, which the window's flows barely see: each step adds
-scale_sigma (relative) of its length along its direction. Keyframe covariances accumulate
+scale_sigma (relative) of its length along its direction; and its heading drifts where it turns,
+which the window's flows see no better: each step adds heading_sigma of its rotation angle, as a
+rotation about the new camera (every later pose carries it, with the lever arm of the path since).
+Keyframe covariances accumulate
 along the path (dead reckoning: an error in an older pose carries every newer one with it),
 and a frame between keyframes adds its motion-only BA's relative covariance to its keyframe's.
 
@@ -54,6 +57,15 @@ def step_scale_covariance(t_from: np.ndarray, t_to: np.ndarray, scale_sigma: flo
     out = np.zeros((6, 6))
     out[:3, :3] = scale_sigma ** 2 * np.outer(d, d)
     return out
+
+
+def step_heading_covariance(T_from: np.ndarray, T_to: np.ndarray, heading_sigma: float) -> np.ndarray:
+    """The rotation drift of one step: heading_sigma of its rotation angle, about T_to's camera centre
+    (a world-frame left perturbation (p x phi, phi), which leaves T_to's own position unmoved)."""
+    R = T_from[:3, :3].T @ T_to[:3, :3]
+    angle = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    J = np.vstack([_skew(T_to[:3, 3]), np.eye(3)])
+    return (heading_sigma * angle) ** 2 * J @ J.T
 
 
 def conjugated(cov_world: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:

@@ -65,3 +65,23 @@ def test_parent_frame_conversion_matches_perturbed_poses():
         return np.linalg.norm(a - empirical) / np.linalg.norm(empirical)
     assert off(cov.ros_pose_covariance(T, C)) < 0.03
     assert off(C) > 0.3  # (the lever arm matters here)
+
+
+def test_heading_drift_turns_about_the_new_camera_and_carries_later_poses_by_their_lever_arm():
+    def pose(yaw_deg, x, z):
+        T = np.eye(4)
+        T[:3, :3] = se3_exp(torch.tensor([0, 0, 0, 0, np.radians(yaw_deg), 0], dtype=torch.float64)).numpy()[:3, :3]
+        T[:3, 3] = [x, 0.0, z]
+        return T
+
+    before, after, later = pose(0, 5.0, 20.0), pose(10, 6.0, 21.0), pose(10, 9.0, 30.0)
+    assert np.allclose(cov.step_heading_covariance(before, pose(0, 5.0, 25.0), 0.2), 0)  # a straight step
+    C = cov.step_heading_covariance(before, after, 0.2)
+    sigma = 0.2 * np.radians(10)
+    assert np.allclose(np.diag(C[3:, 3:]), sigma ** 2)
+    assert np.allclose(cov.ros_pose_covariance(after, C)[:3, :3], 0, atol=1e-12)  # its own centre stays
+    # a later pose carries the same perturbation: its position moves with the lever arm since `after`
+    arm = later[:3, 3] - after[:3, 3]
+    pos = cov.ros_pose_covariance(later, C)[:3, :3]
+    expected = sigma ** 2 * (np.dot(arm, arm) * np.eye(3) - np.outer(arm, arm))  # var of phi x arm
+    assert np.allclose(pos, expected)
