@@ -73,3 +73,15 @@ def tiny_synth(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny_synth")
     write_synthetic_kitti(root, dict(preset="urban", frames=12, seed=4242, size=(64, 192)), workers=1)
     return root
+
+
+@pytest.fixture(autouse=True)
+def _seeded_random():
+    """Every test starts from the same random state, whichever tests its worker ran before (with
+    pytest-xdist the order differs from run to run)."""
+    import numpy as np
+    import torch
+
+    random.seed(0)
+    np.random.seed(0)
+    torch.manual_seed(0)

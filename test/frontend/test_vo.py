@@ -154,7 +154,9 @@ def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge_and_the_scale(urban
 def test_scaling_the_map_about_the_first_camera_keeps_every_flow():
     G = torch.stack([se3_exp(torch.tensor(xi, dtype=torch.float64)) for xi in
                      ([0.1, -0.2, 0.3, 0.05, 0.1, -0.02], [0.5, 0.1, -0.4, -0.03, 0.2, 0.1], [0.9, 0.3, 0.2, 0.1, -0.1, 0.3])])
-    disp = torch.rand(3, 6, 8, dtype=torch.float64) + 0.2
+    # a fixed draw with every point in front of all three cameras: the projection's near-depth clamp
+    # is absolute, so a point behind or near a camera is not scale-free (one draw in seven here has one)
+    disp = torch.rand(3, 6, 8, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) + 0.2
     K = torch.tensor([5.0, 5.0, 4.0, 3.0], dtype=torch.float64)
     G2, disp2 = scaled_about_first(G, disp, 2.5)
     assert torch.allclose(G2[0], G[0]) and torch.allclose(G2[:, :3, :3], G[:, :3, :3])
