@@ -11,6 +11,12 @@ from sginit_ros.cli.common import add_input_arguments, intrinsics_type, open_inp
 from sginit_ros.data.frame import DataError
 
 
+def _check_crop(crop: float) -> None:
+    """--crop as train and depth-png take it (the priors' crop; -1: none)."""
+    if not (crop == -1 or 0 <= crop <= 1):  # also rejects NaN
+        raise DataError(f"--crop must be in [0, 1] or -1, got {crop}")
+
+
 def _add_train(sub):
     p = sub.add_parser("train", help="train DepthNet + PoseNet self-supervised on video",
                        description="Self-supervised training on triplets (t-1, t, t+1): 0.85*(1-SSIM)/2 + 0.15*L1 "
@@ -79,8 +85,7 @@ def _cmd_train(args) -> int:
     zero_shot = [] if args.zero_shot == ["none"] else args.zero_shot
     K = args.intrinsics  # (plain floats: the checkpoint stores the config as data)
     intrinsics = None if K is None else [float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2])]
-    if not (args.crop == -1 or 0 <= args.crop <= 1):
-        raise DataError(f"--crop must be in [0, 1] or -1, got {args.crop}")
+    _check_crop(args.crop)
     cfg = TrainConfig(inputs=args.input, out=args.out, intrinsics=intrinsics, crop_center_y=args.crop,
                       size=args.size, epochs=args.epochs,
                       max_steps=args.max_steps,
@@ -124,12 +129,11 @@ def _cmd_eval_depth(args) -> int:
     results = {}
     for path in args.input:
         source = open_source(Path(path))
-        has_poses = getattr(source, "gt_poses", None) is not None
-        if not getattr(source, "has_depth", False) and not has_poses:
+        has_depth, has_poses = getattr(source, "has_depth", False), getattr(source, "gt_poses", None) is not None
+        if not has_depth and not has_poses:
             raise DataError(f"{path} has neither ground-truth depth nor poses to evaluate against")
         # a recording with poses only (kitti_seq_a) gets the pose section alone
-        results[path] = (evaluate_depth(priors, source, stride=max(1, args.stride))
-                         if getattr(source, "has_depth", False) else {})
+        results[path] = evaluate_depth(priors, source, stride=max(1, args.stride)) if has_depth else {}
         if has_poses:
             pose = evaluate_pose(priors, source, stride=max(1, args.stride))
             results[path]["pose"] = pose
@@ -168,8 +172,7 @@ def _cmd_depth_png(args) -> int:
 
     if args.out.exists():
         raise DataError(f"{args.out} exists; choose a new file")
-    if not (args.crop == -1 or 0 <= args.crop <= 1):
-        raise DataError(f"--crop must be in [0, 1] or -1, got {args.crop}")
+    _check_crop(args.crop)
     priors = Priors.from_file(resolve_priors_path(args.priors))
     source = open_input(args)
     n = len(source)
