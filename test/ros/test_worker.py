@@ -57,9 +57,12 @@ def test_call_soon_runs_between_frames_and_hands_back_results_and_errors(urban):
     worker.start()
     for f in list(urban)[:3]:
         worker.submit(FrameItem(f, "cam", time.monotonic_ns()), timeout=30)
-    count = worker.call_soon(lambda vo: len(vo.graph.frames))  # (a service's coroutine polls this)
+    # (a service's coroutine polls this) Both counts are read on the worker thread, between two frames:
+    # the frame still queued may be tracked after the call, so len(outputs) is not read here.
+    counts = worker.call_soon(lambda vo: (len(vo.graph.frames), len(outputs)))
     failing = worker.call_soon(lambda vo: 1 / 0)
-    assert count.result(timeout=30) == len(outputs) > 0  # (every frame queued before it was tracked)
+    tracked, published = counts.result(timeout=30)
+    assert tracked == published > 0  # every frame tracked before the call was published before it
     with pytest.raises(ZeroDivisionError):
         failing.result(timeout=30)
     assert worker.reset_soon("test").result(timeout=30) is None and worker.stats["resets"] == 1
