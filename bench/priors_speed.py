@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Per-call time of the priors networks (DepthNet inverse depth, PoseNet relative pose) in fp32
 and bf16, each in the channels-last layout Priors uses and in the plain (contiguous) one, and
-in fp32 on ONNX Runtime (and OpenVINO, where installed), as JSON: medians over --calls calls after
+in fp32 on ONNX Runtime and OpenVINO (and OpenVINO bf16 where the CPU has it natively), as JSON: medians over --calls calls after
 warm-up, the variants alternated --rounds times in one process, so the ratios compare like with
 like. Also how far each one's outputs are from torch fp32's. Goal: >= 10 frames/s for the whole
 SG-Init pipeline, of which the networks take about a fifth on 2 cores."""
@@ -31,42 +31,6 @@ def _median_ms(fn, calls: int, warmup: int = 3) -> float:
     return 1000 * statistics.median(times)
 
 
-def _openvino(torch_priors: Priors, threads: int):
-    """The same networks on OpenVINO's CPU plugin (ONNX export as priors/runtime.py's), as a Priors-like
-    object with inv_depth and relative_pose; None without the openvino package."""
-    try:
-        import openvino as ov
-    except ImportError:
-        return None
-    import copy
-
-    from sginit_ros.priors.runtime import _FinestSigmoid, _onnx_bytes, _PoseVector
-
-    x = torch.zeros(1, 3, *torch_priors.size)
-    core = ov.Core()
-    core.set_property("CPU", {"INFERENCE_NUM_THREADS": threads})
-    with torch.no_grad():
-        depth = core.compile_model(core.read_model(_onnx_bytes(_FinestSigmoid(
-            copy.deepcopy(torch_priors.depth_net).float().to(memory_format=torch.contiguous_format)).eval(), (x,),
-            ["x"]), b""), "CPU")
-        pose = core.compile_model(core.read_model(_onnx_bytes(_PoseVector(
-            copy.deepcopy(torch_priors.pose_net).float().to(memory_format=torch.contiguous_format)).eval(), (x, x),
-            ["a", "b"]), b""), "CPU")
-
-    class Runner:
-        name = "openvino"
-
-        def depth_sigmoid(self, t):
-            return torch.from_numpy(next(iter(depth([t.numpy()]).values())))
-
-        def pose_vector(self, a, b):
-            return torch.from_numpy(next(iter(pose([a.numpy(), b.numpy()]).values())))
-
-    priors = copy.copy(torch_priors)
-    priors.runner = Runner()
-    return priors
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--priors", default=str(DEMO_PRIORS), help="checkpoint (default: the shipped demo priors)")
@@ -81,9 +45,9 @@ def main() -> None:
     nets = {p: Priors(ckpt, precision=p) for p in ("fp32", "bf16")}
     nets.update({f"{p}_plain": Priors(ckpt, precision=p, channels_last=False) for p in ("fp32", "bf16")})
     nets["onnxruntime"] = Priors(ckpt, precision="fp32", runtime="onnxruntime")
-    openvino = _openvino(nets["fp32"], args.threads)  # (optional: measured where the package is installed)
-    if openvino is not None:
-        nets["openvino"] = openvino
+    nets["openvino"] = Priors(ckpt, precision="fp32", runtime="openvino")
+    if cpu_has_native_bf16():  # (OpenVINO runs a bf16 request in fp32 where the CPU lacks it)
+        nets["openvino_bf16"] = Priors(ckpt, precision="bf16", runtime="openvino")
     x = {p: [pri.prepare(im) for im in images] for p, pri in nets.items()}
     runs = {f"{p}_{n}": [] for p in nets for n in ("depth_ms", "pose_ms")}
     for _ in range(args.rounds):
@@ -102,7 +66,7 @@ def main() -> None:
     for p in ("fp32", "bf16"):
         a, b = (nets[q].inv_depth(x[q][0]) for q in (p, f"{p}_plain"))
         result[f"{p}_plain_inv_depth_max_rel_diff"] = float(f"{float(((a - b).abs() / a).max()):.2e}")
-    for rt in [r for r in ("onnxruntime", "openvino") if r in nets]:  # against torch fp32 channels-last
+    for rt in [r for r in ("onnxruntime", "openvino", "openvino_bf16") if r in nets]:  # against torch fp32 channels-last
         for n in ("depth", "pose"):
             result[f"{rt}_{n}_speedup_over_torch_fp32"] = round(result[f"fp32_{n}_ms"] / result[f"{rt}_{n}_ms"], 2)
         a, b = (nets[q].inv_depth(x[q][0]) for q in ("fp32", rt))

@@ -70,7 +70,7 @@ vo_node:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (priors modes; empty: the shipped one)
       priors_precision: auto  # fp32 | bf16 | auto: bf16 on a CPU with native bf16 (AVX512-BF16 or AMX), else fp32
-      priors_runtime: auto    # torch | onnxruntime | auto: onnxruntime for fp32 on a CPU, else torch
+      priors_runtime: auto    # torch | onnxruntime | openvino | auto: CPU fp32 onnxruntime, CPU bf16 openvino, CUDA torch
     output:
       path_max_length: 1024
       trajectory_dir: trajectories

@@ -103,7 +103,7 @@ class FrontendConfig:
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
 PRIORS_PRECISIONS = ("auto", "fp32", "bf16")  # the priors networks' arithmetic (sginit_ros.priors.api)
-PRIORS_RUNTIMES = ("auto", "torch", "onnxruntime")  # where they run (sginit_ros.priors.runtime)
+PRIORS_RUNTIMES = ("auto", "torch", "onnxruntime", "openvino")  # where they run (sginit_ros.priors.runtime)
 
 # `sginit run --global-ba PROFILE`: the frontend settings it stands for (none: the window's result; full: the
 # configured rounds, every edge measured afresh; fast: one round that keeps the window's flow where the estimate
@@ -122,7 +122,8 @@ class InitConfig:
     priors_path: str = ""  # checkpoint file for the priors modes; empty: the shipped default (priors/shipped.py)
     priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
     # (AVX512-BF16 or AMX), else fp32 (emulated bf16 is slower)
-    priors_runtime: str = "auto"  # torch | onnxruntime | auto = onnxruntime for fp32 on a CPU, else torch
+    priors_runtime: str = "auto"  # torch | onnxruntime | openvino | auto = on a CPU onnxruntime for fp32,
+    # openvino for bf16; torch on CUDA
 
 
 @dataclass

@@ -70,16 +70,19 @@ def resolve_auto(cfg, runtime: str = BATCH):
     """A copy of SginitConfig `cfg` with every auto value resolved: the frontend's (above),
     engine_threads (0 = torch's default in batch runs, 1 in vo_node, where the executor and
     other processes share the cores), init.priors_precision (bf16 on a CPU with native
-    bf16, else fp32; CUDA fp32) and init.priors_runtime (onnxruntime for fp32 on a CPU)."""
+    bf16, else fp32; CUDA fp32) and init.priors_runtime (on a CPU onnxruntime for fp32, openvino for
+    bf16; CUDA torch)."""
     from sginit_ros.cpu_info import cpu_has_native_bf16
 
     init = cfg.init
     if init.priors_precision == "auto":
         native = cfg.device == "cpu" and cpu_has_native_bf16()
         init = dataclasses.replace(init, priors_precision="bf16" if native else "fp32")
-    if init.priors_runtime == "auto":  # ONNX Runtime's fp32 kernels beat torch's on the CPU (bench/priors_speed.py)
-        on_ort = cfg.device == "cpu" and init.priors_precision == "fp32"
-        init = dataclasses.replace(init, priors_runtime="onnxruntime" if on_ort else "torch")
+    if init.priors_runtime == "auto":
+        # on a CPU: ONNX Runtime's fp32 kernels beat torch's, and OpenVINO's bf16 beats torch's native
+        # bf16 (and both fp32 runtimes) where the CPU has it (bench/priors_speed.py); CUDA keeps torch
+        cpu_runtime = "openvino" if init.priors_precision == "bf16" else "onnxruntime"
+        init = dataclasses.replace(init, priors_runtime=cpu_runtime if cfg.device == "cpu" else "torch")
     return dataclasses.replace(
         cfg, frontend=resolve_frontend(cfg.frontend, cfg.init.mode, runtime), init=init,
         engine_threads=cfg.engine_threads or (0 if runtime == BATCH else 1))

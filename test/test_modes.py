@@ -52,3 +52,19 @@ def test_the_table_names_what_each_mode_needs():
     assert [m for m in MODE_NAMES if not INIT_MODES[m].needs_priors] == ["default", "default_cv"]
     assert [m for m in MODE_NAMES if not INIT_MODES[m].bundle_adjustment] == ["posenet_only"]
     assert [m for m in MODE_NAMES if INIT_MODES[m].scale_anchor_gain > 0] == ["sginit"]
+
+
+@pytest.mark.parametrize("native", ["0", "1"])
+def test_the_priors_runtime_follows_the_cpu(native, monkeypatch):
+    """auto: fp32 on ONNX Runtime without native bf16, bf16 on OpenVINO with it (bench/priors_speed.py);
+    CUDA keeps torch; an explicit runtime or precision stands."""
+    from sginit_ros.cpu_info import NATIVE_BF16_ENV
+
+    monkeypatch.setenv(NATIVE_BF16_ENV, native)
+    init = resolve_auto(from_flat({}), BATCH).init
+    assert (init.priors_precision, init.priors_runtime) == (("bf16", "openvino") if native == "1"
+                                                            else ("fp32", "onnxruntime"))
+    cuda = resolve_auto(from_flat({"device": "cuda"}), BATCH).init
+    assert (cuda.priors_precision, cuda.priors_runtime) == ("fp32", "torch")
+    assert resolve_auto(from_flat({"init.priors_precision": "fp32"}), BATCH).init.priors_runtime == "onnxruntime"
+    assert resolve_auto(from_flat({"init.priors_runtime": "torch"}), BATCH).init.priors_runtime == "torch"

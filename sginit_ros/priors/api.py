@@ -14,7 +14,7 @@ from sginit_ros.cpu_info import cpu_has_native_bf16
 from sginit_ros.priors.checkpoint import PriorsCheckpoint, load_checkpoint
 from sginit_ros.priors.depth_net import sigmoid_to_inv_depth
 from sginit_ros.priors.pose_net import vector_to_transform
-from sginit_ros.priors.runtime import RUNTIMES, OnnxRuntimeRunner, TorchRunner
+from sginit_ros.priors.runtime import RUNTIMES, OnnxRuntimeRunner, OpenVinoRunner, TorchRunner
 from sginit_ros.priors.state_file import PriorsError
 
 
@@ -56,7 +56,8 @@ class Priors:
     """precision: the networks' arithmetic (config.PRIORS_PRECISIONS); inputs and inverse depths
     stay float32, and the pose vector becomes its matrix in float64. channels_last: the torch
     networks' memory layout (the same numbers). runtime: where they run (priors/runtime.py):
-    torch, or onnxruntime (CPU, fp32), exported from this checkpoint's networks."""
+    torch, onnxruntime (CPU, fp32) or openvino (CPU, fp32 or bf16), the last two exported from
+    this checkpoint's networks."""
 
     def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32",
                  channels_last: bool = True, runtime: str = "torch"):
@@ -68,14 +69,22 @@ class Priors:
         if runtime == "onnxruntime" and (self.device.type != "cpu" or self.dtype != torch.float32):
             raise PriorsError("the onnxruntime priors runtime runs fp32 on the CPU; use torch for "
                               f"{self.device.type} / {self.dtype}")
+        if runtime == "openvino" and self.device.type != "cpu":
+            raise PriorsError(f"the openvino priors runtime runs on the CPU; use torch for {self.device.type}")
         # Copies (Module.to converts in place: the caller's checkpoint stays as it is), by default in
         # channels-last layout: oneDNN's convolutions run faster on it (bench/priors_speed.py)
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        # (fp32 for an export: the other runtimes take the precision themselves)
+        net_dtype = self.dtype if runtime == "torch" else torch.float32
         self.depth_net, self.pose_net = (
-            copy.deepcopy(net).to(self.device, self.dtype, memory_format=self.memory_format).eval()
+            copy.deepcopy(net).to(self.device, net_dtype, memory_format=self.memory_format).eval()
             for net in (checkpoint.depth_net, checkpoint.pose_net))
-        self.runner = OnnxRuntimeRunner(self.depth_net, self.pose_net, self.size) if runtime == "onnxruntime" \
-            else TorchRunner(self.depth_net, self.pose_net, self.dtype, self.memory_format)
+        if runtime == "onnxruntime":
+            self.runner = OnnxRuntimeRunner(self.depth_net, self.pose_net, self.size)
+        elif runtime == "openvino":
+            self.runner = OpenVinoRunner(self.depth_net, self.pose_net, self.size, bf16=self.dtype == torch.bfloat16)
+        else:
+            self.runner = TorchRunner(self.depth_net, self.pose_net, self.dtype, self.memory_format)
 
     @classmethod
     def from_file(cls, path: str | Path, device: str = "cpu", precision: str = "fp32",

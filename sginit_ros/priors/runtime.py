@@ -1,12 +1,14 @@
-"""Where the priors' networks run at inference: torch, or ONNX Runtime on a CPU. The ONNX graphs
-are exported from the loaded checkpoint's networks when Priors is built (no second weights
-file to keep in sync), so the outputs are the checkpoint's up to float rounding.
+"""Where the priors' networks run at inference: torch, ONNX Runtime (CPU, fp32) or OpenVINO (CPU,
+fp32 or bf16). The ONNX graphs are exported from the loaded checkpoint's networks when Priors is
+built (no second weights file to keep in sync), so the outputs are the checkpoint's up to float
+rounding (bf16's rounding included).
 
 Each runner takes float32 B x 3 x h x w inputs and returns torch tensors: DepthNet's
 finest-scale sigmoid (B x 1 x h x w) and PoseNet's B x 6 pose vector."""
 from __future__ import annotations
 
 import io
+import threading
 import warnings
 
 import numpy as np
@@ -15,7 +17,7 @@ from torch import nn
 
 from sginit_ros.priors.state_file import PriorsError
 
-RUNTIMES = ("torch", "onnxruntime")
+RUNTIMES = ("torch", "onnxruntime", "openvino")
 
 
 class _FinestSigmoid(nn.Module):
@@ -64,6 +66,18 @@ def _onnx_bytes(module: nn.Module, inputs: tuple, names: list[str]) -> bytes:
     return buf.getvalue()
 
 
+def _graphs(depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int]) -> tuple[bytes, bytes]:
+    """The two networks as fp32 ONNX graphs (inputs x; a, b; output out; any batch size)."""
+    x = torch.zeros(1, 3, *size)
+    with torch.no_grad():
+        return (_onnx_bytes(_FinestSigmoid(depth_net).float().eval(), (x,), ["x"]),
+                _onnx_bytes(_PoseVector(pose_net).float().eval(), (x, x), ["a", "b"]))
+
+
+def _numpy_in(x: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(x.float().cpu().numpy())
+
+
 class OnnxRuntimeRunner:
     """fp32 networks on ONNX Runtime's CPU kernels (faster than torch's on CPUs without native bf16)."""
 
@@ -74,10 +88,7 @@ class OnnxRuntimeRunner:
             import onnxruntime as ort
         except ImportError as exc:  # pragma: no cover - a pinned dependency
             raise PriorsError("init.priors_runtime onnxruntime needs the onnxruntime package") from exc
-        x = torch.zeros(1, 3, *size)
-        with torch.no_grad():
-            graphs = (_onnx_bytes(_FinestSigmoid(depth_net).float().eval(), (x,), ["x"]),
-                      _onnx_bytes(_PoseVector(pose_net).float().eval(), (x, x), ["a", "b"]))
+        graphs = _graphs(depth_net, pose_net, size)
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads or torch.get_num_threads()  # (torch's: the engine's setting)
         options.inter_op_num_threads = 1
@@ -85,10 +96,40 @@ class OnnxRuntimeRunner:
         self.depth, self.pose = (ort.InferenceSession(g, options, providers=["CPUExecutionProvider"]) for g in graphs)
 
     def depth_sigmoid(self, x: torch.Tensor) -> torch.Tensor:
-        (out,) = self.depth.run(None, {"x": np.ascontiguousarray(x.float().cpu().numpy())})
+        (out,) = self.depth.run(None, {"x": _numpy_in(x)})
         return torch.from_numpy(out)
 
     def pose_vector(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        (out,) = self.pose.run(None, {"a": np.ascontiguousarray(a.float().cpu().numpy()),
-                                      "b": np.ascontiguousarray(b.float().cpu().numpy())})
+        (out,) = self.pose.run(None, {"a": _numpy_in(a), "b": _numpy_in(b)})
         return torch.from_numpy(out)
+
+
+class OpenVinoRunner:
+    """The networks on OpenVINO's CPU plugin, in fp32 or bf16 (its inference precision; bf16 is
+    native on CPUs with AVX512-BF16 or AMX, where it is the fastest runtime: bench/priors_speed.py)."""
+
+    name = "openvino"
+
+    def __init__(self, depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int], bf16: bool = False,
+                 threads: int = 0):
+        try:
+            import openvino as ov
+        except ImportError as exc:  # pragma: no cover - a pinned dependency
+            raise PriorsError("init.priors_runtime openvino needs the openvino package") from exc
+        core = ov.Core()
+        core.set_property("CPU", {"INFERENCE_NUM_THREADS": threads or torch.get_num_threads(),
+                                  "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32"})
+        self.depth, self.pose = (core.compile_model(core.read_model(g, b""), "CPU")
+                                 for g in _graphs(depth_net, pose_net, size))
+        # a compiled model's call reuses one infer request: vo_node's tracking and mapping threads take turns
+        self._locks = {"depth": threading.Lock(), "pose": threading.Lock()}
+
+    def depth_sigmoid(self, x: torch.Tensor) -> torch.Tensor:
+        with self._locks["depth"]:
+            out = self.depth([_numpy_in(x)])[0]
+        return torch.from_numpy(np.array(out))
+
+    def pose_vector(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        with self._locks["pose"]:
+            out = self.pose([_numpy_in(a), _numpy_in(b)])[0]
+        return torch.from_numpy(np.array(out))

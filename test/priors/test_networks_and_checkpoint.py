@@ -174,6 +174,26 @@ def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
         Priors(checkpoint, runtime="tensorrt")
 
 
+def test_openvino_gives_the_checkpoints_outputs_in_fp32_and_near_them_in_bf16(checkpoint):
+    """OpenVINO runs the same exported graphs: torch's fp32 outputs to float rounding in fp32; in bf16
+    (native on CPUs with AVX512-BF16/AMX, else run in fp32 by OpenVINO) within bf16's rounding."""
+    frames = torch.rand(3, 3, *SIZE)
+    torch_priors = Priors(checkpoint, precision="fp32")
+    for precision, depth_tol, pose_tol in (("fp32", 1e-4, 1e-5), ("bf16", 0.05, 0.05)):
+        ov_priors = Priors(checkpoint, precision=precision, runtime="openvino")
+        assert ov_priors.runtime == "openvino"
+        assert all(p.dtype == torch.float32 for p in ov_priors.depth_net.parameters())  # (exported in fp32)
+        for images in (frames[:1], frames):
+            a, b = torch_priors.inv_depth(images), ov_priors.inv_depth(images)
+            assert a.shape == b.shape and b.dtype == torch.float32
+            assert float(((a - b).abs() / a).max()) < depth_tol, precision
+        Ta = torch_priors.relative_pose(frames[:2], frames[1:])
+        Tb = ov_priors.relative_pose(frames[:2], frames[1:])
+        assert Tb.dtype == torch.float64 and float((Ta - Tb).abs().max()) < pose_tol, precision
+    with pytest.raises(PriorsError, match="openvino priors runtime runs on the CPU"):
+        Priors(checkpoint, device="meta", runtime="openvino")
+
+
 def _monodepth2_layout(ckpt, folder):
     """Write a Monodepth2 model folder by its documented key layout."""
     folder.mkdir()
