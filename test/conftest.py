@@ -75,6 +75,12 @@ def tiny_synth(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _own_cache_dir(tmp_path_factory):
+    """Exported priors graphs (priors/runtime.py) go to this run's temporary folder, not ~/.cache."""
+    os.environ["SGINIT_CACHE_DIR"] = str(tmp_path_factory.mktemp("sginit-cache"))
+
+
 @pytest.fixture(autouse=True)
 def _seeded_random():
     """Every test starts from the same random state, whichever tests its worker ran before (with

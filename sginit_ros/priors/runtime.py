@@ -7,9 +7,13 @@ Each runner takes float32 B x 3 x h x w inputs and returns torch tensors: DepthN
 finest-scale sigmoid (B x 1 x h x w) and PoseNet's B x 6 pose vector."""
 from __future__ import annotations
 
+import hashlib
 import io
+import os
+import tempfile
 import threading
 import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -18,6 +22,7 @@ from torch import nn
 from sginit_ros.priors.state_file import PriorsError
 
 RUNTIMES = ("torch", "onnxruntime", "openvino")
+CACHED_CHECKPOINTS = 4  # exported graphs kept in cache_dir()
 
 
 class _FinestSigmoid(nn.Module):
@@ -66,12 +71,52 @@ def _onnx_bytes(module: nn.Module, inputs: tuple, names: list[str]) -> bytes:
     return buf.getvalue()
 
 
+def cache_dir() -> Path:
+    """Where exported graphs are kept: $SGINIT_CACHE_DIR, else $XDG_CACHE_HOME/sginit_ros (~/.cache)."""
+    if os.environ.get("SGINIT_CACHE_DIR"):
+        return Path(os.environ["SGINIT_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "sginit_ros"
+
+
+def _fingerprint(nets, size) -> str:
+    """A key for the graphs of these networks at this size: every module's type and plain settings
+    (a pose gain, an upsampling mode), every weight and buffer, the exporter's version."""
+    h = hashlib.sha256(f"onnx opset 17, torch {torch.__version__}, size {tuple(size)}".encode())
+    for net in nets:
+        for name, module in net.named_modules():
+            plain = sorted((k, v) for k, v in vars(module).items()
+                           if isinstance(v, (bool, int, float, str, type(None))) and k != "training")
+            h.update(f"{name}:{type(module).__qualname__}:{plain}".encode())
+        for name, tensor in net.state_dict().items():
+            h.update(name.encode())
+            h.update(tensor.detach().float().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:32]
+
+
 def _graphs(depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int]) -> tuple[bytes, bytes]:
-    """The two networks as fp32 ONNX graphs (inputs x; a, b; output out; any batch size)."""
+    """The two networks as fp32 ONNX graphs (inputs x; a, b; output out; any batch size). The export
+    (about 2 s on 2 cores) is kept in cache_dir() under a key of the networks' settings and weights,
+    so a second load of the same checkpoint reads it (an unwritable cache only costs the export)."""
+    path = cache_dir() / "onnx" / f"{_fingerprint((depth_net, pose_net), size)}.npz"
+    try:
+        with np.load(path) as cached:
+            return cached["depth"].tobytes(), cached["pose"].tobytes()
+    except (OSError, KeyError, ValueError):
+        pass
     x = torch.zeros(1, 3, *size)
     with torch.no_grad():
-        return (_onnx_bytes(_FinestSigmoid(depth_net).float().eval(), (x,), ["x"]),
-                _onnx_bytes(_PoseVector(pose_net).float().eval(), (x, x), ["a", "b"]))
+        graphs = (_onnx_bytes(_FinestSigmoid(depth_net).float().eval(), (x,), ["x"]),
+                  _onnx_bytes(_PoseVector(pose_net).float().eval(), (x, x), ["a", "b"]))
+    try:  # (written whole and renamed: a reader never sees half a file)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
+            np.savez(f, depth=np.frombuffer(graphs[0], np.uint8), pose=np.frombuffer(graphs[1], np.uint8))
+        os.replace(f.name, path)
+        for old in sorted(path.parent.glob("*.npz"), key=lambda p: p.stat().st_mtime)[:-CACHED_CHECKPOINTS]:
+            old.unlink(missing_ok=True)  # (about 100 MB each: only the newest few are kept)
+    except OSError:
+        pass
+    return graphs
 
 
 def _numpy_in(x: torch.Tensor) -> np.ndarray:

@@ -174,6 +174,34 @@ def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
         Priors(checkpoint, runtime="tensorrt")
 
 
+def test_exported_graphs_are_cached_by_the_networks_weights_and_settings(checkpoint, tmp_path, monkeypatch):
+    """A second load of the same networks reads the export from the cache (the same outputs); other
+    weights or another pose gain get their own entry; an unusable cache only costs the export."""
+    from sginit_ros.priors.runtime import _fingerprint, cache_dir
+
+    monkeypatch.setenv("SGINIT_CACHE_DIR", str(tmp_path / "cache"))
+    frames = torch.rand(2, 3, *SIZE)
+    first = Priors(checkpoint, precision="fp32", runtime="onnxruntime")
+    entries = list((cache_dir() / "onnx").glob("*.npz"))
+    assert cache_dir() == tmp_path / "cache" and len(entries) == 1
+    stamp = entries[0].stat().st_mtime_ns
+    second = Priors(checkpoint, precision="fp32", runtime="openvino")
+    assert entries[0].stat().st_mtime_ns == stamp and len(list((cache_dir() / "onnx").glob("*.npz"))) == 1
+    assert torch.allclose(first.inv_depth(frames), second.inv_depth(frames), rtol=1e-4)
+    key = _fingerprint((checkpoint.depth_net, checkpoint.pose_net), SIZE)
+    assert key != _fingerprint((checkpoint.depth_net, checkpoint.pose_net), (SIZE[0], SIZE[1] + 32))
+    gain = checkpoint.pose_net.translation_gain
+    try:
+        checkpoint.pose_net.translation_gain = gain * 2  # (not a weight: a setting the graph bakes in)
+        assert _fingerprint((checkpoint.depth_net, checkpoint.pose_net), SIZE) != key
+    finally:
+        checkpoint.pose_net.translation_gain = gain
+    (tmp_path / "a_file").write_text("")
+    monkeypatch.setenv("SGINIT_CACHE_DIR", str(tmp_path / "a_file"))  # (no folder can be made there)
+    assert torch.allclose(Priors(checkpoint, precision="fp32", runtime="onnxruntime").inv_depth(frames),
+                          first.inv_depth(frames), rtol=1e-5)
+
+
 def test_openvino_gives_the_checkpoints_outputs_in_fp32_and_near_them_in_bf16(checkpoint):
     """OpenVINO runs the same exported graphs: torch's fp32 outputs to float rounding in fp32; in bf16
     (native on CPUs with AVX512-BF16/AMX, else run in fp32 by OpenVINO) within bf16's rounding."""
