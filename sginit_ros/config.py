@@ -83,6 +83,9 @@ class FrontendConfig:
     # moved less than this since (mean, BA px)
     keyframe_removal_px: float = 0.0  # > 0: DROID's removal of the third-newest keyframe when its neighbours are
     # closer than twice this (BA-grid px); 0 = never
+    mapping_schedule: str = "auto"  # pipelined: keyframe k's window optimisation runs on a second thread while
+    # the tracker goes on and is written back when keyframe k+1 is made (a fixed schedule: the same poses at any
+    # speed that drops no frame); inline: before the next frame; auto: pipelined in vo_node live, else inline
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
@@ -102,6 +105,7 @@ class FrontendConfig:
 
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
+MAPPING_SCHEDULES = ("auto", "pipelined", "inline")
 PRIORS_PRECISIONS = ("auto", "fp32", "bf16")  # the priors networks' arithmetic (sginit_ros.priors.api)
 PRIORS_RUNTIMES = ("auto", "torch", "onnxruntime", "openvino")  # where they run (sginit_ros.priors.runtime)
 
@@ -151,8 +155,9 @@ class SginitConfig:
     device: str = "cpu"  # cpu | cuda | cuda:N
     engine_threads: int = 0  # torch CPU threads of the engine; 0 = auto: torch's default for batch runs, 1 in
     # vo_node, where the executor and DIS share the cores
-    background_mapping: bool = True  # live vo_node: the window optimisation runs on its own thread and each
-    # frame's Odometry goes out before it (replay at rate 0 always optimises in line, for determinism)
+    background_mapping: bool = True  # live vo_node with frontend.mapping_schedule inline: the window optimisation
+    # runs on its own thread whenever it can and each frame's Odometry goes out before it (replay at rate 0
+    # always optimises in line, for determinism)
     replay_bag: str = ""  # non-empty: the node replays this bag instead of subscribing
     replay_rate: float = 0.0  # 0 = as fast as possible, every frame; 1.0 = real time
     record_out: str = ""  # non-empty: write the outputs to this new MCAP bag
@@ -180,6 +185,8 @@ class SginitConfig:
                               f"frontend.max_keyframe_gap ({fe.max_keyframe_gap})")
         if fe.flow_preset not in DIS_PRESETS:
             raise ConfigError(f"frontend.flow_preset must be ultrafast, fast or medium, got {fe.flow_preset!r}")
+        if fe.mapping_schedule not in MAPPING_SCHEDULES:
+            raise ConfigError(f"frontend.mapping_schedule must be auto, pipelined or inline, got {fe.mapping_schedule!r}")
         if fe.motion_filter_preset not in DIS_PRESETS + ("auto",):
             raise ConfigError("frontend.motion_filter_preset must be ultrafast, fast, medium or auto, "
                               f"got {fe.motion_filter_preset!r}")

@@ -55,9 +55,14 @@ def resolve_frontend(fe, mode: str, runtime: str = BATCH):
     """A copy of FrontendConfig `fe` without auto values, as `mode` runs under `runtime`."""
     m = init_mode(mode)
     changes = {}
+    schedule = fe.mapping_schedule
+    if schedule == "auto":  # live, the fixed two-thread schedule; elsewhere in line (docs/CONFIG.md)
+        schedule = changes["mapping_schedule"] = "pipelined" if runtime == NODE_LIVE else "inline"
     if fe.motion_filter_preset == "auto":
-        # vo_node runs the filter on its tracking thread: ultrafast when frames come in real time
-        changes["motion_filter_preset"] = "ultrafast" if runtime == NODE_LIVE else m.motion_filter_preset
+        # vo_node runs the filter on its tracking thread: ultrafast when frames come in real time, unless
+        # pipelined mapping keeps the batch run's schedule (and so its result)
+        live_fast = runtime == NODE_LIVE and schedule != "pipelined"
+        changes["motion_filter_preset"] = "ultrafast" if live_fast else m.motion_filter_preset
     if fe.scale_anchor_gain < 0:
         changes["scale_anchor_gain"] = m.scale_anchor_gain
     if fe.flow_threads == 0:

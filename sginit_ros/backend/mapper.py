@@ -101,6 +101,7 @@ class Mapper:
                 self._set_depth_prior(kf, *self.initializer.depth_prior(kf.depth_input, g.keyframes_before(kid),
                                                                         self.grid_hw))
         pending, g.pending = g.pending, []
+        g.optimizing = list(pending)  # (not optimised until apply: the tracker keeps to the newest mapped one)
         warmup = not g.initialized
         if warmup:
             if self.cfg.warmup_depth_scale:
@@ -159,6 +160,7 @@ class Mapper:
         g = self.graph
         if job.generation != g.generation:
             return "stale"
+        g.optimizing = []
         G, disp = result.G, result.disp
         newest = g.keyframes[job.ids[-1]]
         correction = se3_inv(job.G[-1]) @ G[-1]

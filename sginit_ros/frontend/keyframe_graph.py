@@ -41,7 +41,8 @@ class KeyframeGraph:
         self.keyframes: dict[int, Keyframe] = {}
         self.active: list[int] = []
         self.edges: list[tuple[int, int]] = []
-        self.pending: list[int] = []  # keyframes the mapper has not optimised yet
+        self.pending: list[int] = []  # keyframes the mapper has not planned yet
+        self.optimizing: list[int] = []  # keyframes planned, whose optimisation is not written back yet
         self.frames = FrameLog()
         self.session_anchor: dict[int, np.ndarray] = {0: np.eye(4)}  # T_world_map per session
         self.session = 0
@@ -88,7 +89,7 @@ class KeyframeGraph:
         self.session += 1
         self.session_anchor[self.session] = last_pose.copy()
         self.active, self.edges = [], []
-        self.pending = []
+        self.pending, self.optimizing = [], []
         self.generation += 1
         self.initialized = False
 
@@ -147,8 +148,8 @@ class KeyframeGraph:
         return self.session_anchor[kf.session] @ se3_inv(kf.G).numpy()
 
     def mapped_ids(self) -> list[int]:
-        """The active keyframes the mapper has optimised, oldest first (pending ones are newer)."""
-        return [k for k in self.active if k not in self.pending]
+        """The active keyframes the mapper has optimised, oldest first (pending and optimizing ones are newer)."""
+        return [k for k in self.active if k not in self.pending and k not in self.optimizing]
 
     def keyframes_before(self, kid: int) -> list[Keyframe]:
         """The active keyframes older than kid: the history its depth prior is scaled over."""

@@ -12,6 +12,8 @@ from sginit_ros.frontend.types import Status, Trajectory, TrackResult
 class PoseNetOdometry:
     background_mapping = False  # (nothing to map)
     has_pending = False
+    pipelined = False
+    mapping_runs = 0
 
     def __init__(self, priors, size: tuple[int, int], crop_center_y: float = -1.0):
         self.priors = priors

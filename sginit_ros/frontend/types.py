@@ -59,6 +59,8 @@ class Odometry(Protocol):
     """What every driver (`sginit run`, vo_node, the worker, the benchmarks) may call."""
 
     background_mapping: bool  # track() leaves the optimisation to map_pending() (another thread)
+    pipelined: bool  # the optimisation runs on the odometry's own mapper thread, on a fixed schedule
+    mapping_runs: int  # optimisations written back so far (a driver publishes the map when it grows)
     lost_count: int
 
     def track(self, frame) -> TrackResult: ...

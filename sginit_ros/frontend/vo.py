@@ -11,10 +11,15 @@ With background_mapping=True, track() stops after the motion filter (the
 called from another thread, runs the window optimisation over everything queued
 (DROID's frontend/backend split): a live caller's latency no longer includes the
 BA, and a mapper that falls behind optimises several new keyframes in one round.
+
+With frontend.mapping_schedule pipelined (frontend/pipelined.py) the split follows a fixed schedule
+instead: keyframe k's optimisation runs beside the tracker and is written back when keyframe
+k+1 is made, so a batch run and a live run that drops no frame give the same poses.
 """
 from __future__ import annotations
 
 import threading
+from collections import deque
 
 import cv2
 import numpy as np
@@ -30,8 +35,9 @@ from sginit_ros.data.frame import Frame, fit_frame
 from sginit_ros.frontend import covariance
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
+from sginit_ros.frontend.keyframe_pose import two_view_guess, two_view_rotation
 from sginit_ros.frontend.motion_filter import Motion, MotionFilter
-from sginit_ros.geometry.two_view import relative_pose_from_flow
+from sginit_ros.frontend.pipelined import PipelinedMapping
 from sginit_ros.frontend.types import Keyframe, Status, Trajectory, TrackResult
 from sginit_ros.geometry.camera import scale_intrinsics
 from sginit_ros.geometry.flow import compose_flows, photometric_check, upsample_flow
@@ -51,6 +57,10 @@ class VisualOdometry:
         self.cfg = resolve_frontend(cfg or FrontendConfig(), self.initializer.mode)
         reuse_freed_memory()  # the BA's MB-sized tensors, without a page fault per page per step
         self.background_mapping = background_mapping
+        self.pipelined = self.cfg.mapping_schedule == "pipelined" and not background_mapping  # (a caller's choice wins)
+        self._pipeline = PipelinedMapping()
+        self._frames_in_flight = deque(maxlen=8)  # pipelined: (frame log row, motion check) since the keyframe
+        self.mapping_runs = 0  # optimisations written back (a caller publishes the map when it grows)
         self._lock = threading.RLock()  # the map state, between track() and map_pending()
         self._map_lock = threading.Lock()  # one mapping run at a time
         self.size = (self.cfg.image_height, self.cfg.image_width)
@@ -66,6 +76,8 @@ class VisualOdometry:
     def reset(self) -> None:
         """Forget everything (a new recording or camera)."""
         with self._lock:
+            self._pipeline.discard()
+            self._frames_in_flight.clear()
             self.operator = self._operator_arg or DisFlowOperator(
                 self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma,
                                   self.cfg.flow_recompute_px, self.cfg.flow_recompute_window, self.cfg.flow_prewarp,
@@ -86,7 +98,7 @@ class VisualOdometry:
         background_mapping is set (then map_pending() does it)."""
         with self._lock:
             result, kf = self._track_frame(frame)
-        if kf is None or self.background_mapping:
+        if kf is None or self.background_mapping or self.pipelined:
             return result
         self.map_pending()
         with self._lock:
@@ -110,15 +122,41 @@ class VisualOdometry:
                 return False
             result = mapper.optimize(job)
             with self._lock:
-                if mapper.apply(job, result) == "lost":
-                    self.lost_count += 1
-                    self._just_lost = True
-                    self._new_session()
+                self._apply(job, result)
             return True
+
+    def _apply(self, job, result) -> str:
+        """Under the state lock: write an optimisation back (a lost map starts a new session)."""
+        outcome = self.mapper.apply(job, result)
+        if outcome == "lost":
+            self.lost_count += 1
+            self._just_lost = True
+            self._new_session()
+        self.mapping_runs += 1
+        return outcome
+
+    def _settle(self) -> None:
+        """Pipelined, under the state lock: wait for the optimisation in flight and write it back
+        (the schedule's one barrier: when a keyframe is made, at finish)."""
+        done = self._pipeline.collect()
+        if done is None:
+            return
+        newest = self.graph.keyframes[done[0].ids[-1]]
+        if self._apply(*done) == "mapped":
+            # the frames tracked meanwhile went through an older keyframe (_frame_pose); against this
+            # one, optimised now, their flows give the poses an in-line run gives (the trajectory's
+            # frames after its last keyframe come from them)
+            log = self.graph.frames.T_kf_cam
+            for n, check in self._frames_in_flight:
+                if self.graph.frames.keyframe_id[n] == newest.id:
+                    log[n] = self.motion.pose_against(newest, check, self.K_ba)[0]
+        self._frames_in_flight.clear()
 
     def finish(self) -> Trajectory:
         """Every frame's pose: keyframes refined, non-keyframes interpolated between them
         (what background mapping has not optimised yet is optimised first)."""
+        with self._lock:
+            self._settle()
         self.map_pending()
         with self._lock:
             return self.graph.trajectory()
@@ -129,6 +167,8 @@ class VisualOdometry:
         to refine. log(str): told of each round (200 keyframes take about a minute on 2 cores)."""
         if not self.cfg.final_global_ba:
             return None
+        with self._lock:
+            self._settle()
         self.map_pending()
         with self._lock:
             return refine_globally(self.graph, self.operator, self.cfg, self.K_ba, log)
@@ -175,23 +215,40 @@ class VisualOdometry:
         image = np.ascontiguousarray(image)
         self.initializer.observe(frame.image)  # SG-Init chains PoseNet over every frame
         if not self.graph.active:
+            if self.pipelined:
+                self._settle()  # (a job of the session a camera change just ended: dropped as stale)
             kf = self._add_keyframe(frame, image)
+            if self.pipelined:
+                self._pipeline.start(self.mapper, self.K_ba)
             return self._keyframe_result(frame, kf, notes), kf
         last = self.graph.keyframes[self.graph.active[-1]]
         motion = self.motion.measure(last.image, image, self._motion_start(last, image))
         if not self.motion.wants_keyframe(motion, self.graph.initialized):
             T_kf_cam, cov = self._frame_pose(last, image, motion.flow, motion.check)
+            if self.pipelined and last.id in self.graph.optimizing:
+                self._frames_in_flight.append((len(self.graph.frames), motion.check))
             self.graph.add_frame(frame.index, frame.stamp_ns, last.id, T_kf_cam)
             pose = self._last_pose = self.graph.world_pose(last) @ T_kf_cam
             return TrackResult(frame.index, frame.stamp_ns, pose, False, self._status(notes), None, notes,
                                *cov), None
-        # (with background mapping the new keyframe is not optimised before its pose is
-        # published: that pose comes from the motion filter, like a non-keyframe's)
+        if self.pipelined:
+            self._settle()  # (the previous keyframe's optimisation is written back before this one is made)
+            if not self.graph.active:  # (it lost the map: this frame starts the new session)
+                kf = self._add_keyframe(frame, image)
+                return self._keyframe_result(frame, kf, notes), kf
+            last = self.graph.keyframes[self.graph.active[-1]]
+        # (with background or pipelined mapping the new keyframe is not optimised before its pose
+        # is published: that pose comes from the motion filter, like a non-keyframe's)
         pose = cov = None
-        if self.background_mapping:
+        if self.background_mapping or self.pipelined:
             T_kf_cam, cov = self._frame_pose(last, image, motion.flow, motion.check)
             pose = self.graph.world_pose(last) @ T_kf_cam
         kf = self._add_keyframe(frame, image, motion)
+        if self.pipelined:
+            self._pipeline.start(self.mapper, self.K_ba)
+            if self._pipeline.busy and not self.graph.initialized:
+                self._settle()  # (the warm-up in line: before it no frame has a map to be tracked against)
+                return self._keyframe_result(frame, kf, notes), kf
         if pose is None:  # (track() optimises it and then builds the result)
             return TrackResult(frame.index, frame.stamp_ns, self.graph.world_pose(kf), True, Status.INITIALIZING,
                                notes=notes), kf
@@ -230,7 +287,7 @@ class VisualOdometry:
         if not self.graph.initialized:
             return np.eye(4), (None, None)
         ref = last
-        if last.id in self.graph.pending:
+        if last.id in self.graph.pending or last.id in self.graph.optimizing:
             mapped = self.graph.mapped_ids()
             chain = self.graph.chain_flow(mapped[-1], last.id) if mapped else None
             if chain is not None:
@@ -255,9 +312,9 @@ class VisualOdometry:
         G = init.G
         if history and motion is not None:
             if init.prior_step is not None and self.cfg.two_view_rotation:  # (only PoseNet gives a step)
-                G = self._two_view_rotation(history[-1], motion.check, G)  # PoseNet's translation, two-view rotation
+                G = two_view_rotation(history[-1], motion.check, self.K_full, G)  # PoseNet's translation
             elif self.cfg.two_view_guess and not self.initializer.provides_pose:
-                G = self._two_view_guess(history, motion.check, G)
+                G = two_view_guess(history, motion.check, self.K_full, G)
         kf = Keyframe(graph.next_id, frame.index, frame.stamp_ns, image, G, init.disp, graph.session,
                       motion.flow if motion is not None else None, prior_disp=init.prior_disp,
                       prior_step=init.prior_step, depth_input=init.depth_input)
@@ -266,31 +323,6 @@ class VisualOdometry:
         graph.add(kf)
         self.motion.restart()
         return kf
-
-    def _two_view_rotation(self, last, check, G_init: torch.Tensor) -> torch.Tensor:
-        """The initializer's pose with its rotation relative to `last` replaced by the
-        essential matrix's of the motion-filter flow (its translation is kept)."""
-        guess = relative_pose_from_flow(*check, self.K_full)
-        if guess is None:
-            return G_init
-        T_new_last = G_init @ torch.linalg.inv(last.G)
-        T_new_last[:3, :3] = torch.from_numpy(guess[0][:3, :3])
-        return T_new_last @ last.G
-
-    def _two_view_guess(self, history, check, G_init: torch.Tensor) -> torch.Tensor:
-        """Rotation and translation direction from the essential matrix of the motion-filter
-        flow; the step length continues the previous step (or a small one at the start)."""
-        last = history[-1]
-        guess = relative_pose_from_flow(*check, self.K_full)
-        if guess is None:
-            return G_init
-        T_new_last = torch.from_numpy(guess[0])
-        if len(history) >= 2:
-            step = float(torch.linalg.norm((last.G @ torch.linalg.inv(history[-2].G))[:3, 3]))
-        else:
-            step = 0.1  # against inverse depth 1: a baseline a tenth of the scene depth
-        T_new_last[:3, 3] *= step
-        return T_new_last @ last.G
 
     def _new_session(self) -> None:
         """Start a new map anchored at the last pose (after loss or a camera change)."""
@@ -308,3 +340,4 @@ class VisualOdometry:
         pose = self._last_pose = self.graph.world_pose(kf)
         return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes),
                            kf.disp.numpy().astype(np.float32), notes, kf.cov_world, kf.cov_step)
+

@@ -131,12 +131,14 @@ def _make_node_class():
                 self.get_logger().info(f"engine: motion filter DIS {fe.motion_filter_preset} (frontend."
                                        f"motion_filter_preset {declared.frontend.motion_filter_preset}), scale anchor "
                                        f"gain {fe.scale_anchor_gain:g}")
-            if cfg.background_mapping:
+            pipelined = cfg.frontend.mapping_schedule == "pipelined"
+            if cfg.background_mapping or pipelined:
                 # The tracking thread re-takes the GIL after every torch / OpenCV call; with the
                 # mapper busy in Python it waited up to the 5 ms switch interval each time.
                 sys.setswitchinterval(0.001)
             self.priors = load_priors(cfg)  # once, not per reset (None without priors)
-            background = cfg.background_mapping and live
+            # (pipelined mapping is its own schedule, the batch run's: background mapping is the other)
+            background = cfg.background_mapping and live and not pipelined
 
             def make_vo():  # bounded memory live: a retired keyframe keeps its pose only
                 return build_vo(cfg, self.priors, background_mapping=background, keep_retired_depth=False)
@@ -159,7 +161,7 @@ def _make_node_class():
 
                 self.view = FoxgloveView(cfg.foxglove.host, cfg.foxglove.port, cfg.frames.odom_frame)
                 self.get_logger().info(f"Foxglove view on ws://{cfg.foxglove.host}:{self.view.port}")
-            self.outputs = OutputPublisher(self, self.cfg, self.recorder, map_in_background=background,
+            self.outputs = OutputPublisher(self, self.cfg, self.recorder, map_in_background=background or pipelined,
                                            view=self.view)
             self.worker = VoWorker(make_vo, self._on_output, self.get_logger().warning, live=live,
                                    queue_size=self.cfg.input.queue_size, background_mapping=background,
@@ -292,9 +294,11 @@ def _make_node_class():
             files = []
             try:
                 vo = self.worker.vo
-                if vo.background_mapping and vo.map_pending():
+                runs = vo.mapping_runs
+                trajectory = refined_trajectory(vo)  # (writes back what mapping still held)
+                if (vo.background_mapping or vo.pipelined) and vo.mapping_runs != runs:
                     self.outputs.publish_map(vo)  # the last keyframes' Path and depth
-                files = self._write_trajectory(refined_trajectory(vo))
+                files = self._write_trajectory(trajectory)
                 if files:
                     self.get_logger().info(f"trajectory written: {' '.join(files)}")
             finally:

@@ -43,7 +43,9 @@ class VoWorker:
     until there is room, so every frame is processed in order.
     background_mapping=True: new keyframes are optimised on a mapper thread
     (frames keep flowing meanwhile); on_mapped(vo) runs there after each
-    optimisation, e.g. to publish the refined keyframes.
+    optimisation, e.g. to publish the refined keyframes. An odometry with pipelined mapping
+    maps on its own thread: on_mapped(vo) then runs here, after a frame whose track() wrote an
+    optimisation back.
     """
 
     def __init__(self, make_vo: Callable, on_output: Callable[[WorkerOutput], None],
@@ -210,6 +212,7 @@ class VoWorker:
         if reason:
             self._reset(reason)
         t = time.perf_counter()
+        runs = self.vo.mapping_runs
         try:
             result = self.vo.track(frame)
         except Exception:  # noqa: BLE001 - an engine failure must not take the node down
@@ -228,6 +231,8 @@ class VoWorker:
                 self._cond.notify_all()
         try:
             self._on_output(WorkerOutput(item, result, latency, reason))
+            if self.vo.pipelined and self._on_mapped is not None and self.vo.mapping_runs != runs:
+                self._on_mapped(self.vo)  # (pipelined mapping wrote an optimisation back during track)
         except Exception:  # noqa: BLE001 - a publishing failure is logged, the engine goes on
             self._warn(f"publishing failed for frame {frame.index}:\n{traceback.format_exc(limit=5)}")
 

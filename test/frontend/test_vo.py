@@ -134,10 +134,10 @@ def test_final_global_ba_lowers_the_cost_and_keeps_the_gauge_and_the_scale(urban
     vo = VisualOdometry(cfg)
     for f in urban:
         vo.track(f)
+    before = vo.finish().T_world_cam  # (every keyframe optimised, whatever the schedule)
     ids = sorted(vo.keyframes)
     first = vo.keyframes[ids[0]].G.clone()
     length = path_length(torch.stack([vo.keyframes[k].G for k in ids]))
-    before = vo.finish().T_world_cam
     told = []
     report = vo.refine_globally(log=told.append)
     assert report is not None and report.iterations > 0
@@ -232,6 +232,49 @@ def test_background_mapping_queues_keyframes_for_the_mapper(urban):
     assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-9)
     err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
     assert err["ate_sim3"] < 0.08 * err["path_length_m"], err  # the in-line run's bound
+
+
+class _SlowOperator:
+    """The real DIS operator with a pause before each measurement: a mapper that lags."""
+
+    def __init__(self, pause_s: float):
+        from sginit_ros.backend.dis_operator import DisFlowOperator
+
+        self.inner, self.pause_s = DisFlowOperator(SMALL.ba_downsample), pause_s
+
+    def targets(self, *args, **kwargs):
+        time.sleep(self.pause_s)
+        return self.inner.targets(*args, **kwargs)
+
+    def forget(self, kid):
+        self.inner.forget(kid)
+
+
+def test_pipelined_mapping_gives_the_same_poses_however_long_the_mapper_takes(urban):
+    """The pipelined schedule: keyframe k's optimisation runs beside the tracker and is written back
+    when k+1 is made; the poses do not depend on the timing (a lagging mapper, a lagging tracker),
+    the map stays as accurate as in line, and every keyframe is optimised by the end."""
+    cfg = replace(SMALL, mapping_schedule="pipelined", flow_threads=1)
+    frames = list(urban)
+
+    def run(mapper_pause: float, tracker_pause: float):
+        vo = VisualOdometry(cfg, operator=_SlowOperator(mapper_pause))
+        results = []
+        for f in frames:
+            results.append(vo.track(f))
+            time.sleep(tracker_pause)
+        return vo, results, vo.finish()
+
+    vo, results, traj = run(0.0, 0.0)
+    slow_mapper, slow_tracker = run(0.03, 0.0), run(0.0, 0.03)
+    for other in (slow_mapper, slow_tracker):
+        assert [r.is_keyframe for r in other[1]] == [r.is_keyframe for r in results]
+        assert np.array_equal(np.stack([r.T_world_cam for r in other[1]]), np.stack([r.T_world_cam for r in results]))
+        assert np.array_equal(other[2].T_world_cam, traj.T_world_cam)
+    assert vo.pipelined and vo.mapping_runs >= 3 and not vo.graph.pending and not vo.graph.optimizing
+    err = trajectory_errors(urban.gt_poses, traj.T_world_cam)
+    assert err["ate_sim3"] < 0.08 * err["path_length_m"], err  # the in-line run's bound
+    assert not VisualOdometry(cfg, background_mapping=True).pipelined  # (a caller's background mapping wins)
 
 
 def test_keyframes_added_during_a_mapping_run_follow_the_optimised_window(urban):

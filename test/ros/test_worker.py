@@ -69,3 +69,27 @@ def test_call_soon_runs_between_frames_and_hands_back_results_and_errors(urban):
     worker.stop()
     with pytest.raises(RuntimeError, match="not running"):
         worker.call_soon(lambda vo: None)
+
+
+def test_a_live_worker_with_pipelined_mapping_gives_the_batch_runs_poses(urban):
+    """Live at camera rate (no frame dropped), pipelined mapping gives what a batch run of the same
+    frames gives, and the map is published after each optimisation is written back."""
+    from dataclasses import replace
+
+    cfg = replace(SMALL, mapping_schedule="pipelined", flow_threads=1)
+    batch = VisualOdometry(cfg)
+    for f in urban:
+        batch.track(f)
+    expected = batch.finish().T_world_cam
+    outputs, mapped = [], []
+    worker = VoWorker(lambda: VisualOdometry(cfg), outputs.append, print, live=True, queue_size=len(urban),
+                      on_mapped=lambda vo: mapped.append(vo.mapping_runs))
+    worker.start()
+    for f in urban:
+        worker.submit(FrameItem(f, "cam", time.monotonic_ns()))
+        time.sleep(0.01)
+    assert worker.wait_idle(timeout=120)
+    worker.stop()
+    assert worker.stats["dropped"] == 0 and len(outputs) == len(urban)
+    assert np.array_equal(worker.vo.finish().T_world_cam, expected)
+    assert mapped and mapped == sorted(set(mapped))  # once per run written back, in order
