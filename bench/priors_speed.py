@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """Per-call time of the priors networks (DepthNet inverse depth, PoseNet relative pose) in fp32
-and bf16, each in the channels-last layout Priors uses and in the plain (contiguous) one, and
-in fp32 on ONNX Runtime and OpenVINO (and OpenVINO bf16 where the CPU has it natively), as JSON: medians over --calls calls after
-warm-up, the variants alternated --rounds times in one process, so the ratios compare like with
-like. Also how far each one's outputs are from torch fp32's. Goal: >= 10 frames/s for the whole
+and bf16, each in the channels-last layout Priors uses and in the plain (contiguous) one, in
+fp32 on ONNX Runtime and OpenVINO, and in bf16 on OpenVINO where the CPU has it natively, as JSON:
+medians over --calls calls after warm-up, the variants alternated --rounds times in one process,
+so the ratios compare like with like. Also how far each one's outputs are from torch fp32's. Goal: >= 10 frames/s for the whole
 SG-Init pipeline, of which the networks take about a fifth on 2 cores."""
 import argparse
 import json
@@ -66,7 +66,8 @@ def main() -> None:
     for p in ("fp32", "bf16"):
         a, b = (nets[q].inv_depth(x[q][0]) for q in (p, f"{p}_plain"))
         result[f"{p}_plain_inv_depth_max_rel_diff"] = float(f"{float(((a - b).abs() / a).max()):.2e}")
-    for rt in [r for r in ("onnxruntime", "openvino", "openvino_bf16") if r in nets]:  # against torch fp32 channels-last
+    # against torch fp32 channels-last
+    for rt in [r for r in ("onnxruntime", "openvino", "openvino_bf16") if r in nets]:
         for n in ("depth", "pose"):
             result[f"{rt}_{n}_speedup_over_torch_fp32"] = round(result[f"fp32_{n}_ms"] / result[f"{rt}_{n}_ms"], 2)
         a, b = (nets[q].inv_depth(x[q][0]) for q in ("fp32", rt))

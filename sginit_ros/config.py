@@ -186,7 +186,8 @@ class SginitConfig:
         if fe.flow_preset not in DIS_PRESETS:
             raise ConfigError(f"frontend.flow_preset must be ultrafast, fast or medium, got {fe.flow_preset!r}")
         if fe.mapping_schedule not in MAPPING_SCHEDULES:
-            raise ConfigError(f"frontend.mapping_schedule must be auto, pipelined or inline, got {fe.mapping_schedule!r}")
+            raise ConfigError("frontend.mapping_schedule must be auto, pipelined or inline, "
+                              f"got {fe.mapping_schedule!r}")
         if fe.motion_filter_preset not in DIS_PRESETS + ("auto",):
             raise ConfigError("frontend.motion_filter_preset must be ultrafast, fast, medium or auto, "
                               f"got {fe.motion_filter_preset!r}")

@@ -146,10 +146,10 @@ class VisualOdometry:
             # the frames tracked meanwhile went through an older keyframe (_frame_pose); against this
             # one, optimised now, their flows give the poses an in-line run gives (the trajectory's
             # frames after its last keyframe come from them)
-            log = self.graph.frames.T_kf_cam
+            log = self.graph.frames
             for n, check in self._frames_in_flight:
-                if self.graph.frames.keyframe_id[n] == newest.id:
-                    log[n] = self.motion.pose_against(newest, check, self.K_ba)[0]
+                if log.view("keyframe_id")[n] == newest.id:
+                    log.view("T_kf_cam")[n] = self.motion.pose_against(newest, check, self.K_ba)[0]
         self._frames_in_flight.clear()
 
     def finish(self) -> Trajectory:
@@ -217,10 +217,7 @@ class VisualOdometry:
         if not self.graph.active:
             if self.pipelined:
                 self._settle()  # (a job of the session a camera change just ended: dropped as stale)
-            kf = self._add_keyframe(frame, image)
-            if self.pipelined:
-                self._pipeline.start(self.mapper, self.K_ba)
-            return self._keyframe_result(frame, kf, notes), kf
+            return self._session_start(frame, image, notes)
         last = self.graph.keyframes[self.graph.active[-1]]
         motion = self.motion.measure(last.image, image, self._motion_start(last, image))
         if not self.motion.wants_keyframe(motion, self.graph.initialized):
@@ -234,8 +231,7 @@ class VisualOdometry:
         if self.pipelined:
             self._settle()  # (the previous keyframe's optimisation is written back before this one is made)
             if not self.graph.active:  # (it lost the map: this frame starts the new session)
-                kf = self._add_keyframe(frame, image)
-                return self._keyframe_result(frame, kf, notes), kf
+                return self._session_start(frame, image, notes)
             last = self.graph.keyframes[self.graph.active[-1]]
         # (with background or pipelined mapping the new keyframe is not optimised before its pose
         # is published: that pose comes from the motion filter, like a non-keyframe's)
@@ -244,17 +240,29 @@ class VisualOdometry:
             T_kf_cam, cov = self._frame_pose(last, image, motion.flow, motion.check)
             pose = self.graph.world_pose(last) @ T_kf_cam
         kf = self._add_keyframe(frame, image, motion)
-        if self.pipelined:
-            self._pipeline.start(self.mapper, self.K_ba)
-            if self._pipeline.busy and not self.graph.initialized:
-                self._settle()  # (the warm-up in line: before it no frame has a map to be tracked against)
-                return self._keyframe_result(frame, kf, notes), kf
+        if self.pipelined and self._start_mapping():
+            return self._keyframe_result(frame, kf, notes), kf
         if pose is None:  # (track() optimises it and then builds the result)
             return TrackResult(frame.index, frame.stamp_ns, self.graph.world_pose(kf), True, Status.INITIALIZING,
                                notes=notes), kf
         self._last_pose = pose
         return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes),
                            kf.disp.numpy().astype(np.float32), notes, *cov), kf
+
+    def _session_start(self, frame: Frame, image: np.ndarray, notes: list[str]) -> tuple[TrackResult, Keyframe]:
+        """The first keyframe of a map session."""
+        kf = self._add_keyframe(frame, image)
+        if self.pipelined:
+            self._start_mapping()
+        return self._keyframe_result(frame, kf, notes), kf
+
+    def _start_mapping(self) -> bool:
+        """Pipelined: start optimising what is queued; a warm-up runs in line (no map before it)."""
+        self._pipeline.start(self.mapper, self.K_ba)
+        if self._pipeline.busy and not self.graph.initialized:
+            self._settle()
+            return True
+        return False
 
     def _update_camera(self, K: np.ndarray) -> list[str]:
         """The intrinsics of this frame (a change starts a new map session); returns notes."""
@@ -340,4 +348,3 @@ class VisualOdometry:
         pose = self._last_pose = self.graph.world_pose(kf)
         return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes),
                            kf.disp.numpy().astype(np.float32), notes, kf.cov_world, kf.cov_step)
-

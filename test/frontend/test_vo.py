@@ -257,15 +257,19 @@ def test_pipelined_mapping_gives_the_same_poses_however_long_the_mapper_takes(ur
     cfg = replace(SMALL, mapping_schedule="pipelined", flow_threads=1)
     frames = list(urban)
 
+    in_flight = []  # (after each frame: was an optimisation running beside the tracker?)
+
     def run(mapper_pause: float, tracker_pause: float):
         vo = VisualOdometry(cfg, operator=_SlowOperator(mapper_pause))
         results = []
         for f in frames:
             results.append(vo.track(f))
+            in_flight.append(bool(vo.graph.optimizing))
             time.sleep(tracker_pause)
         return vo, results, vo.finish()
 
     vo, results, traj = run(0.0, 0.0)
+    assert sum(in_flight) >= 3  # (the mapping does run beside the tracker, not in line)
     slow_mapper, slow_tracker = run(0.03, 0.0), run(0.0, 0.03)
     for other in (slow_mapper, slow_tracker):
         assert [r.is_keyframe for r in other[1]] == [r.is_keyframe for r in results]
