@@ -145,7 +145,7 @@ def _final_trajectory_score(out_dir: str, sent: dict, gt: np.ndarray) -> dict:
     nanosecond in the file's 9 decimals), so each row maps back to the frame sent with it."""
     from sginit_ros.data.trajectory_io import read_tum
 
-    files = sorted(Path(out_dir).glob("*_tum.txt"))
+    files = sorted(Path(out_dir).rglob("*_tum.txt"))  # (vo_node writes a folder per save)
     if not files:
         return {"trajectory_written": False}
     stamps, poses = read_tum(files[-1])
