@@ -15,6 +15,7 @@ import json
 import resource
 import statistics
 import time
+from pathlib import Path
 from dataclasses import replace
 
 from sginit_ros.openmp import limit_spinning
@@ -25,7 +26,7 @@ import cv2  # noqa: E402
 import torch  # noqa: E402
 
 from sginit_ros.ablation import PRESETS, _Frames, _run_one  # noqa: E402
-from sginit_ros.config import SginitConfig  # noqa: E402
+from sginit_ros.config import SginitConfig, load_yaml  # noqa: E402
 from sginit_ros.cpu_info import machine_summary  # noqa: E402
 from sginit_ros.data.synthetic import SyntheticSource  # noqa: E402
 from sginit_ros.priors.shipped import DEMO_PRIORS  # noqa: E402
@@ -48,6 +49,13 @@ def _timed_run(drive, cfg, priors, threads: int) -> dict:
             "ate_sim3_pct": row["ate_sim3_pct"]}
 
 
+def _config(path, args) -> SginitConfig:
+    cfg = load_yaml(path) if path else SginitConfig()
+    cfg = replace(cfg, init=replace(cfg.init, mode=args.mode),
+                  frontend=replace(cfg.frontend, image_height=args.size[0], image_width=args.size[1])).validate()
+    return resolve_auto(cfg)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="fast", choices=sorted(PRESETS))
@@ -58,22 +66,27 @@ def main() -> None:
     ap.add_argument("--priors", default=str(DEMO_PRIORS), help="checkpoint (default: the shipped demo priors)")
     ap.add_argument("--threads", type=int, default=2, help="the cores to bound for (default 2)")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--config", type=Path, default=None, help="YAML configuration (as `sginit run --config`)")
+    ap.add_argument("--against", type=Path, default=None,
+                    help="a second YAML configuration whose one-thread work is measured in the same process, "
+                         "alternated with the first: prints its work and the ratio")
     args = ap.parse_args()
     if args.threads < 2 or args.rounds < 1 or args.frames < 10:
         ap.error("--threads >= 2, --rounds >= 1 and --frames >= 10")
-    cfg = SginitConfig()
-    cfg = replace(cfg, init=replace(cfg.init, mode=args.mode),
-                  frontend=replace(cfg.frontend, image_height=args.size[0], image_width=args.size[1])).validate()
-    cfg = resolve_auto(cfg)
+    cfg = _config(args.config, args)
+    other = _config(args.against, args) if args.against else None
     priors = Priors.from_file(args.priors, cfg.device, cfg.init.priors_precision) \
         if INIT_MODES[args.mode].needs_priors else None
     src = SyntheticSource(args.preset, frames=args.frames, seed=args.seed, size=tuple(args.size))
     drive = _Frames(f"{args.preset}/{args.seed}", list(src), src.gt_poses)
     _timed_run(drive, cfg, priors, args.threads)  # (warm-up: first calls allocate and pick kernels)
     runs = {1: [], args.threads: []}
+    against = []
     for r in range(args.rounds):
         for threads in ((1, args.threads) if r % 2 == 0 else (args.threads, 1)):
             runs[threads].append(_timed_run(drive, cfg, priors, threads))
+        if other is not None:
+            against.append(_timed_run(drive, other, priors, 1))
     work = statistics.median(run["wall_s"] for run in runs[1])
     out = {"preset": args.preset, "seed": args.seed, "frames": args.frames, "size": list(args.size),
            "mode": args.mode, "priors": None if priors is None else args.priors, "rounds": args.rounds,
@@ -89,6 +102,13 @@ def main() -> None:
         out[f"fps_{args.threads}_threads"] / out[f"fps_bound_{args.threads}_cores"], 3)
     # the thread count changes no number
     out["ate_sim3_pct"] = sorted({row["ate_sim3_pct"] for rows in runs.values() for row in rows})
+    if other is not None:
+        other_work = statistics.median(run["wall_s"] for run in against)
+        out["against"] = {"config": str(args.against), "work_cpu_s": round(other_work, 2),
+                          "work_cpu_s_runs": [round(run["wall_s"], 2) for run in against],
+                          "work_ratio_against_over_config": round(other_work / work, 3),
+                          "ate_sim3_pct": sorted({run["ate_sim3_pct"] for run in against})}
+    out["config"] = None if args.config is None else str(args.config)
     out["machine"] = machine_summary()
     out["priors"] = {"precision": cfg.init.priors_precision, "runtime": cfg.init.priors_runtime}
     print(json.dumps(out, indent=2))

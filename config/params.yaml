@@ -41,6 +41,7 @@ vo_node:
       motion_filter_preset: auto  # DIS preset deciding keyframes; auto: medium for sginit in batch runs, else ultrafast
       flow_threads: 0        # edges the update operator measures at once (0 = auto: 2 in batch runs, 1 in vo_node)
       flow_prewarp: true     # recomputed edges: DIS measures the residual against the image warped by the estimate
+      flow_residual_preset: ''  # DIS preset of those residual looks ('' = flow_preset)
       fb_sigma: 0.5          # forward-backward consistency scale (px)
       photo_sigma: 12.0      # photometric error scale (grey levels)
       flow_recompute_px: 0.25  # recompute an edge's flow when its induced flow moved this much (BA px)

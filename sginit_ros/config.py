@@ -69,6 +69,7 @@ class FrontendConfig:
     # runs, 1 in vo_node, whose tracking thread competes); the numbers do not change
     flow_prewarp: bool = True  # a recomputed edge's DIS measures the residual against the image warped by the
     # estimate's flow: DIS reads large flows short even from the true start
+    flow_residual_preset: str = ""  # DIS preset of those residual looks; "" = flow_preset
     fb_sigma: float = 0.5  # forward-backward consistency scale, full-resolution pixels (outliers weighted hard)
     photo_sigma: float = 12.0  # photometric error scale, grey levels
     flow_recompute_px: float = 0.25  # an edge's flow is recomputed when its induced flow moved this much (BA px)
@@ -185,6 +186,9 @@ class SginitConfig:
                               f"frontend.max_keyframe_gap ({fe.max_keyframe_gap})")
         if fe.flow_preset not in DIS_PRESETS:
             raise ConfigError(f"frontend.flow_preset must be ultrafast, fast or medium, got {fe.flow_preset!r}")
+        if fe.flow_residual_preset not in DIS_PRESETS + ("",):
+            raise ConfigError("frontend.flow_residual_preset must be ultrafast, fast, medium or empty, "
+                              f"got {fe.flow_residual_preset!r}")
         if fe.mapping_schedule not in MAPPING_SCHEDULES:
             raise ConfigError("frontend.mapping_schedule must be auto, pipelined or inline, "
                               f"got {fe.mapping_schedule!r}")

@@ -64,6 +64,8 @@ def test_range_checks():
         cfg.from_flat({"frontend.motion_filter_preset": "slow"})
     with pytest.raises(cfg.ConfigError, match="flow_preset must be ultrafast, fast or medium"):
         cfg.from_flat({"frontend.flow_preset": "auto"})
+    with pytest.raises(cfg.ConfigError, match="flow_residual_preset must be"):
+        cfg.from_flat({"frontend.flow_residual_preset": "auto"})
     with pytest.raises(cfg.ConfigError, match="min_keyframe_gap must be positive"):
         cfg.from_flat({"frontend.min_keyframe_gap": 0})
     with pytest.raises(cfg.ConfigError, match="must not exceed"):

@@ -48,6 +48,7 @@ class DisParams:
     recompute_window: int = 0  # > 0: edges between older keyframes keep their flow (ids grow with time)
     prewarp: bool = True  # a recomputed edge's DIS measures the residual after warping by the initial flow
     threads: int = 1  # edges (or an edge's two directions) measured at once, each thread with its own DIS
+    residual_preset: str = ""  # DIS preset of the prewarped looks (a small remainder to measure); "" = preset
 
 
 class DisFlowOperator:
@@ -55,7 +56,7 @@ class DisFlowOperator:
         self.s = int(downsample)
         self.p = params or DisParams()
         self._local = threading.local()  # a DIS object keeps per-call buffers: one per thread
-        self._dis()  # an unknown preset fails here
+        self._dis(), self._dis(residual=True)  # an unknown preset fails here
         self._pool = _shared_pool(self.p.threads) if self.p.threads > 1 else None
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.flow_calls = 0
@@ -166,20 +167,21 @@ class DisFlowOperator:
         """DIS flow a->b from an initial flow (never written to: OpenCV's calc overwrites its
         flow argument in place, and callers pass cached flows)."""
         init_ab = np.array(init_ab, dtype=np.float32, copy=True)
-        dis = self._dis()
         if not prewarp:
-            return dis.calc(img_a, img_b, init_ab)
+            return self._dis().calc(img_a, img_b, init_ab)
         # DIS matches translated 8x8 patches: under the zoom and shear of a large flow it reads
         # the flow short even from the true start; b warped by the initial flow removes most of
         # that deformation, and DIS measures the (small) remainder
         warped = sample_at(img_b, full_grid(*img_a.shape[:2]) + init_ab)
-        residual = dis.calc(img_a, warped, np.zeros_like(init_ab))
+        residual = self._dis(residual=True).calc(img_a, warped, np.zeros_like(init_ab))
         return compose_flows(residual, init_ab)
 
-    def _dis(self) -> cv2.DISOpticalFlow:
-        dis = getattr(self._local, "dis", None)
+    def _dis(self, residual: bool = False) -> cv2.DISOpticalFlow:
+        preset = (self.p.residual_preset or self.p.preset) if residual else self.p.preset
+        dis = getattr(self._local, preset, None)
         if dis is None:
-            dis = self._local.dis = make_dis(self.p.preset)
+            dis = make_dis(preset)
+            setattr(self._local, preset, dis)
         return dis
 
     def _reduce(self, img_a, img_b, f_ab, f_ba):

@@ -81,7 +81,7 @@ class VisualOdometry:
             self.operator = self._operator_arg or DisFlowOperator(
                 self.s, DisParams(self.cfg.flow_preset, self.cfg.fb_sigma, self.cfg.photo_sigma,
                                   self.cfg.flow_recompute_px, self.cfg.flow_recompute_window, self.cfg.flow_prewarp,
-                                  self.cfg.flow_threads))
+                                  self.cfg.flow_threads, self.cfg.flow_residual_preset))
             self.graph.clear()
             self.scale = ScaleKeeper(self.cfg.scale_anchor_gain)
             self.mapper = Mapper(self.cfg, self.graph, self.initializer, self.operator, self.scale, self._lock,

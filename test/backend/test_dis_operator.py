@@ -74,6 +74,18 @@ def test_first_look_runs_plain_dis_and_recomputes_measure_the_residual(images):
     assert not np.allclose(again[True], again[False], atol=1e-3)
 
 
+def test_the_residual_preset_measures_only_the_prewarped_looks(images):
+    """frontend.flow_residual_preset: first looks keep the main preset, recomputes use the cheaper one."""
+    induced = np.full((len(EDGES), 12, 40, 2), 0.5, np.float32)
+    ops = {rp: DisFlowOperator(8, DisParams(residual_preset=rp)) for rp in ("", "ultrafast")}
+    first = {rp: op.targets(images, EDGES, induced)[0] for rp, op in ops.items()}
+    assert np.array_equal(first[""], first["ultrafast"])
+    again = {rp: op.targets(images, EDGES, induced + 1.0)[0] for rp, op in ops.items()}
+    assert not np.allclose(again[""], again["ultrafast"], atol=1e-3)
+    with pytest.raises(ValueError, match="unknown DIS preset"):
+        DisFlowOperator(8, DisParams(residual_preset="slow"))
+
+
 def test_remeasure_runs_every_edge_prewarped_and_leaves_the_cache_alone(images):
     """The final global BA's measurement: every edge afresh from the estimate, prewarped like a
     window recompute, while the window's cache keeps what it had."""
