@@ -75,21 +75,24 @@ def main() -> None:
         ap.error("--threads >= 2, --rounds >= 1 and --frames >= 10")
     cfg = _config(args.config, args)
     other = _config(args.against, args) if args.against else None
-    priors = Priors.from_file(args.priors, cfg.device, cfg.init.priors_precision) \
-        if INIT_MODES[args.mode].needs_priors else None
+    priors = {}  # per thread count: ONNX Runtime and OpenVINO fix theirs when the networks are built
+    for threads in (1, args.threads):
+        torch.set_num_threads(threads)
+        priors[threads] = Priors.from_file(args.priors, cfg.device, cfg.init.priors_precision,
+                                           cfg.init.priors_runtime) if INIT_MODES[args.mode].needs_priors else None
     src = SyntheticSource(args.preset, frames=args.frames, seed=args.seed, size=tuple(args.size))
     drive = _Frames(f"{args.preset}/{args.seed}", list(src), src.gt_poses)
-    _timed_run(drive, cfg, priors, args.threads)  # (warm-up: first calls allocate and pick kernels)
+    _timed_run(drive, cfg, priors[args.threads], args.threads)  # (warm-up: first calls allocate and pick kernels)
     runs = {1: [], args.threads: []}
     against = []
     for r in range(args.rounds):
         for threads in ((1, args.threads) if r % 2 == 0 else (args.threads, 1)):
-            runs[threads].append(_timed_run(drive, cfg, priors, threads))
+            runs[threads].append(_timed_run(drive, cfg, priors[threads], threads))
         if other is not None:
-            against.append(_timed_run(drive, other, priors, 1))
+            against.append(_timed_run(drive, other, priors[1], 1))
     work = statistics.median(run["wall_s"] for run in runs[1])
     out = {"preset": args.preset, "seed": args.seed, "frames": args.frames, "size": list(args.size),
-           "mode": args.mode, "priors": None if priors is None else args.priors, "rounds": args.rounds,
+           "mode": args.mode, "priors": None if priors[1] is None else args.priors, "rounds": args.rounds,
            "work_cpu_s": round(work, 2),
            # (at one thread CPU time equals wall time: a check that nothing else ran meanwhile)
            "one_thread_cpu_over_wall": round(statistics.median(run["cpu_s"] / run["wall_s"] for run in runs[1]), 3),
@@ -110,7 +113,8 @@ def main() -> None:
                           "ate_sim3_pct": sorted({run["ate_sim3_pct"] for run in against})}
     out["config"] = None if args.config is None else str(args.config)
     out["machine"] = machine_summary()
-    out["priors"] = {"precision": cfg.init.priors_precision, "runtime": cfg.init.priors_runtime}
+    out["priors"] = {"precision": cfg.init.priors_precision,
+                     "runtime": cfg.init.priors_runtime if priors[1] is None else priors[1].runtime}  # (as run)
     print(json.dumps(out, indent=2))
 
 
