@@ -86,7 +86,7 @@ class FrontendConfig:
     # closer than twice this (BA-grid px); 0 = never
     mapping_schedule: str = "auto"  # pipelined: keyframe k's window optimisation runs on a second thread while
     # the tracker goes on and is written back when keyframe k+1 is made (a fixed schedule: the same poses at any
-    # speed that drops no frame); inline: before the next frame; auto: pipelined in vo_node live, else inline
+    # speed that drops no frame); inline: before the next frame (vo_node live: on a background thread); auto: inline
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)

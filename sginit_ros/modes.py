@@ -56,8 +56,8 @@ def resolve_frontend(fe, mode: str, runtime: str = BATCH):
     m = init_mode(mode)
     changes = {}
     schedule = fe.mapping_schedule
-    if schedule == "auto":  # live, the fixed two-thread schedule; elsewhere in line (docs/CONFIG.md)
-        schedule = changes["mapping_schedule"] = "pipelined" if runtime == NODE_LIVE else "inline"
+    if schedule == "auto":  # in line (vo_node live: background mapping), pipelined only on request (docs/CONFIG.md)
+        schedule = changes["mapping_schedule"] = "inline"
     if fe.motion_filter_preset == "auto":
         # vo_node runs the filter on its tracking thread: ultrafast when frames come in real time, unless
         # pipelined mapping keeps the batch run's schedule (and so its result)

@@ -15,10 +15,10 @@ def _cfg(**flat):
 
 
 @pytest.mark.parametrize("flat, preset, threads", [
-    ({}, "medium", 1),  # live with pipelined mapping (the default): `sginit run`'s schedule, and its filter
-    ({"frontend.mapping_schedule": "inline"}, "ultrafast", 1),  # else the filter runs on the tracking thread
-    ({"replay_bag": "x.mcap", "replay_rate": 1.0}, "medium", 1),  # a real-time replay is live too
-    ({"replay_bag": "x.mcap", "replay_rate": 1.0, "frontend.mapping_schedule": "inline"}, "ultrafast", 1),
+    ({}, "ultrafast", 1),  # live (background mapping): the filter runs on the tracking thread
+    ({"frontend.mapping_schedule": "pipelined"}, "medium", 1),  # pipelined: `sginit run`'s schedule and filter
+    ({"replay_bag": "x.mcap", "replay_rate": 1.0}, "ultrafast", 1),  # a real-time replay is live too
+    ({"replay_bag": "x.mcap", "replay_rate": 1.0, "frontend.mapping_schedule": "pipelined"}, "medium", 1),
     ({"replay_bag": "x.mcap"}, "medium", 1),  # full speed: as `sginit run`, so the replay reproduces it
     ({"frontend.motion_filter_preset": "fast", "frontend.flow_threads": 2}, "fast", 2),  # explicit values win
 ])
