@@ -63,8 +63,7 @@ class FrontendConfig:
     huber_px: float = 0.5  # Huber threshold of the flow residuals (BA-grid px; 0 = least squares): DIS's confidence
     # misses consistent-but-wrong matches at large motion
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
-    motion_filter_preset: str = "auto"  # DIS preset deciding keyframes, or auto (the init mode's; ultrafast in live
-    # vo_node, where the filter runs on the tracking thread)
+    motion_filter_preset: str = "auto"  # DIS preset deciding keyframes, or auto (the init mode's, live too)
     flow_threads: int = 0  # edges (or an edge's two directions) measured at once, one DIS each; 0 = auto (2 in batch
     # runs, 1 in vo_node, whose tracking thread competes); the numbers do not change
     flow_prewarp: bool = True  # a recomputed edge's DIS measures the residual against the image warped by the

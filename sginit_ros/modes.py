@@ -55,14 +55,11 @@ def resolve_frontend(fe, mode: str, runtime: str = BATCH):
     """A copy of FrontendConfig `fe` without auto values, as `mode` runs under `runtime`."""
     m = init_mode(mode)
     changes = {}
-    schedule = fe.mapping_schedule
-    if schedule == "auto":  # in line (vo_node live: background mapping), pipelined only on request (docs/CONFIG.md)
-        schedule = changes["mapping_schedule"] = "inline"
+    if fe.mapping_schedule == "auto":  # in line (vo_node live: background mapping); pipelined on request
+        changes["mapping_schedule"] = "inline"
     if fe.motion_filter_preset == "auto":
-        # vo_node runs the filter on its tracking thread: ultrafast when frames come in real time, unless
-        # pipelined mapping keeps the batch run's schedule (and so its result)
-        live_fast = runtime == NODE_LIVE and schedule != "pipelined"
-        changes["motion_filter_preset"] = "ultrafast" if live_fast else m.motion_filter_preset
+        # the mode's, live too: vo_node's tracking thread keeps up at 10 Hz with medium (docs/RESULTS.md)
+        changes["motion_filter_preset"] = m.motion_filter_preset
     if fe.scale_anchor_gain < 0:
         changes["scale_anchor_gain"] = m.scale_anchor_gain
     if fe.flow_threads == 0:

@@ -36,13 +36,9 @@ def test_every_auto_value_is_resolved_once_and_explicit_values_stay(mode, runtim
     assert resolved.frontend.flow_threads == (2 if runtime == BATCH else 1)
     assert resolved.engine_threads == (0 if runtime == BATCH else 1)
     assert resolved.init.priors_precision in ("fp32", "bf16")
-    # in line everywhere (live: background mapping, with the fast motion filter); pipelined on request,
-    # which keeps the batch run's filter
-    live = runtime == NODE_LIVE
+    # in line everywhere (live: background mapping), with the mode's motion filter
     assert resolved.frontend.mapping_schedule == "inline"
-    assert resolved.frontend.motion_filter_preset == ("ultrafast" if live else INIT_MODES[mode].motion_filter_preset)
-    piped = resolve_auto(from_flat({"init.mode": mode, "frontend.mapping_schedule": "pipelined"}), runtime)
-    assert piped.frontend.motion_filter_preset == INIT_MODES[mode].motion_filter_preset
+    assert resolved.frontend.motion_filter_preset == INIT_MODES[mode].motion_filter_preset
     assert resolved.frontend.scale_anchor_gain == INIT_MODES[mode].scale_anchor_gain
     assert resolve_auto(resolved, BATCH) == resolved  # (idempotent: a resolved config stays as it is)
     assert flatten(cfg) == flatten(from_flat({"init.mode": mode}))  # the input is not changed

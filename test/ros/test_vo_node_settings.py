@@ -15,10 +15,9 @@ def _cfg(**flat):
 
 
 @pytest.mark.parametrize("flat, preset, threads", [
-    ({}, "ultrafast", 1),  # live (background mapping): the filter runs on the tracking thread
-    ({"frontend.mapping_schedule": "pipelined"}, "medium", 1),  # pipelined: `sginit run`'s schedule and filter
-    ({"replay_bag": "x.mcap", "replay_rate": 1.0}, "ultrafast", 1),  # a real-time replay is live too
-    ({"replay_bag": "x.mcap", "replay_rate": 1.0, "frontend.mapping_schedule": "pipelined"}, "medium", 1),
+    ({}, "medium", 1),  # live (background mapping): the mode's filter, as `sginit run`
+    ({"frontend.mapping_schedule": "pipelined"}, "medium", 1),
+    ({"replay_bag": "x.mcap", "replay_rate": 1.0}, "medium", 1),  # a real-time replay is live too
     ({"replay_bag": "x.mcap"}, "medium", 1),  # full speed: as `sginit run`, so the replay reproduces it
     ({"frontend.motion_filter_preset": "fast", "frontend.flow_threads": 2}, "fast", 2),  # explicit values win
 ])
