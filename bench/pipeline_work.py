@@ -30,7 +30,7 @@ from sginit_ros.config import SginitConfig, load_yaml  # noqa: E402
 from sginit_ros.cpu_info import machine_summary  # noqa: E402
 from sginit_ros.data.synthetic import SyntheticSource  # noqa: E402
 from sginit_ros.priors.shipped import DEMO_PRIORS  # noqa: E402
-from sginit_ros.modes import INIT_MODES, MODE_NAMES, resolve_auto  # noqa: E402
+from sginit_ros.modes import INIT_MODES, MODE_NAMES, engine_summary, resolve_auto  # noqa: E402
 from sginit_ros.priors.api import Priors  # noqa: E402
 
 
@@ -115,6 +115,7 @@ def main() -> None:
     out["machine"] = machine_summary()
     out["priors"] = {"precision": cfg.init.priors_precision,
                      "runtime": cfg.init.priors_runtime if priors[1] is None else priors[1].runtime}  # (as run)
+    out["engine"] = {**engine_summary(cfg), "thread_counts_timed": [1, args.threads]}
     print(json.dumps(out, indent=2))
 
 

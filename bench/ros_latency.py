@@ -179,8 +179,25 @@ def main() -> None:
     frames = [src[i].image for i in range(len(src))]
     result = {"size": args.size, "drive": f"{args.preset} seed {args.seed}", "params": args.param,
               "runs": [run_rate(frames, src.gt_poses, src.K, r, args.frames, args.size, args.domain, args.param) for r in args.rates]}
+    result["engine"] = _node_engine(h, w, args.param)
     result["machine"] = machine_summary()
     print(json.dumps(result, indent=2))
+
+
+def _node_engine(h: int, w: int, params: list[str]) -> dict:
+    """The settings vo_node resolves for these parameters (it logs the same at start)."""
+    import yaml
+
+    from sginit_ros.config import SginitConfig, from_flat
+    from sginit_ros.modes import engine_summary, resolve_auto
+    from sginit_ros.ros.vo_node import node_runtime
+
+    flat = {"frontend.image_height": h, "frontend.image_width": w}
+    for p in params:
+        name, _, value = p.partition(":=")
+        flat[name] = yaml.safe_load(value)  # (ROS reads a parameter's value as YAML)
+    cfg = from_flat(flat, base=SginitConfig())
+    return engine_summary(resolve_auto(cfg, node_runtime(cfg)))
 
 
 if __name__ == "__main__":

@@ -88,3 +88,13 @@ def resolve_auto(cfg, runtime: str = BATCH):
     return dataclasses.replace(
         cfg, frontend=resolve_frontend(cfg.frontend, cfg.init.mode, runtime), init=init,
         engine_threads=cfg.engine_threads or (0 if runtime == BATCH else 1))
+
+
+def engine_summary(cfg) -> dict:
+    """What a bench JSON names of a resolved config: the init mode, the networks' precision and runtime,
+    and the thread counts and schedule the engine runs with."""
+    fe = cfg.frontend
+    return {"init_mode": cfg.init.mode, "device": cfg.device, "priors_precision": cfg.init.priors_precision,
+            "priors_runtime": cfg.init.priors_runtime, "engine_threads": cfg.engine_threads,
+            "flow_threads": fe.flow_threads, "motion_filter_preset": fe.motion_filter_preset,
+            "mapping_schedule": fe.mapping_schedule}

@@ -69,3 +69,12 @@ def test_the_priors_runtime_follows_the_cpu(native, monkeypatch):
     assert (cuda.priors_precision, cuda.priors_runtime) == ("fp32", "torch")
     assert resolve_auto(from_flat({"init.priors_precision": "fp32"}), BATCH).init.priors_runtime == "onnxruntime"
     assert resolve_auto(from_flat({"init.priors_runtime": "torch"}), BATCH).init.priors_runtime == "torch"
+
+
+def test_the_engine_summary_names_resolved_values():
+    """What bench JSONs report: after resolve_auto, no setting is left as "auto"."""
+    from sginit_ros.modes import engine_summary
+
+    summary = engine_summary(resolve_auto(from_flat({"init.mode": "sginit"}), NODE_LIVE))
+    assert summary["init_mode"] == "sginit" and summary["engine_threads"] == 1 and summary["flow_threads"] == 1
+    assert summary["priors_runtime"] in ("onnxruntime", "openvino") and "auto" not in summary.values()
