@@ -47,9 +47,15 @@ def _load_strict(net: torch.nn.Module, state, what: str, path) -> None:
                               f"{tuple(expected[k].shape)}")
     missing, unexpected = net.load_state_dict(state, strict=False)
     # torchvision's unused classifier may be absent in encoder-only files
-    missing = [k for k in missing if ".fc." not in k]
+    missing = [k for k in missing if is_prior_weight(k)]
     if missing or unexpected:
         raise PriorsError(f"{path}: {what} weights do not fit: missing {missing[:3]}, unexpected {unexpected[:3]}")
+
+
+def is_prior_weight(key: str) -> bool:
+    """Whether a state-dict entry is one the priors compute with: torchvision's classifier (.fc.) is
+    never used, so checkpoints do not store it and it stays at its random initialisation."""
+    return ".fc." not in key
 
 
 @dataclass
@@ -61,9 +67,8 @@ class PriorsCheckpoint:
 
     def save(self, path: str | Path, half: bool = False, with_optimizer: bool = False) -> None:
         def states(net):
-            # torchvision's classifier (.fc.) is never used by the priors: not stored
             return {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().clone()
-                    for k, v in net.state_dict().items() if ".fc." not in k}
+                    for k, v in net.state_dict().items() if is_prior_weight(k)}
 
         blob = {"format": FORMAT, "version": VERSION, "meta": asdict(self.meta),
                 "depth_net": states(self.depth_net), "pose_net": states(self.pose_net)}

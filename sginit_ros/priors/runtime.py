@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from sginit_ros.priors.checkpoint import is_prior_weight
 from sginit_ros.priors.state_file import PriorsError
 
 RUNTIMES = ("torch", "onnxruntime", "openvino")
@@ -80,7 +81,7 @@ def cache_dir() -> Path:
 
 def _fingerprint(nets, size) -> str:
     """A key for the graphs of these networks at this size: every module's type and plain settings
-    (a pose gain, an upsampling mode), every weight and buffer, the exporter's version."""
+    (a pose gain, an upsampling mode), every weight and buffer the priors use, the exporter's version."""
     h = hashlib.sha256(f"onnx opset 17, torch {torch.__version__}, size {tuple(size)}".encode())
     for net in nets:
         for name, module in net.named_modules():
@@ -88,6 +89,8 @@ def _fingerprint(nets, size) -> str:
                            if isinstance(v, (bool, int, float, str, type(None))) and k != "training")
             h.update(f"{name}:{type(module).__qualname__}:{plain}".encode())
         for name, tensor in net.state_dict().items():
+            if not is_prior_weight(name):
+                continue  # (the unused classifier is drawn afresh by every process)
             h.update(name.encode())
             h.update(tensor.detach().float().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()[:32]

@@ -175,8 +175,9 @@ def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
 
 
 def test_exported_graphs_are_cached_by_the_networks_weights_and_settings(checkpoint, tmp_path, monkeypatch):
-    """A second load of the same networks reads the export from the cache (the same outputs); other
-    weights or another pose gain get their own entry; an unusable cache only costs the export."""
+    """A second load of the same networks reads the export from the cache (the same outputs), also in
+    another process; other weights or another pose gain get their own entry; an unusable cache only
+    costs the export."""
     from sginit_ros.priors.runtime import _fingerprint, cache_dir
 
     monkeypatch.setenv("SGINIT_CACHE_DIR", str(tmp_path / "cache"))
@@ -196,6 +197,14 @@ def test_exported_graphs_are_cached_by_the_networks_weights_and_settings(checkpo
         assert _fingerprint((checkpoint.depth_net, checkpoint.pose_net), SIZE) != key
     finally:
         checkpoint.pose_net.translation_gain = gain
+    path = tmp_path / "priors.pt"
+    checkpoint.save(path)
+    loads = []
+    for seed in (1, 2):  # (each process draws the classifier that checkpoints do not store afresh)
+        torch.manual_seed(seed)
+        loads.append(load_checkpoint(path))
+    assert not torch.equal(loads[0].depth_net.encoder.encoder.fc.weight, loads[1].depth_net.encoder.encoder.fc.weight)
+    assert len({_fingerprint((c.depth_net, c.pose_net), SIZE) for c in loads}) == 1
     (tmp_path / "a_file").write_text("")
     monkeypatch.setenv("SGINIT_CACHE_DIR", str(tmp_path / "a_file"))  # (no folder can be made there)
     assert torch.allclose(Priors(checkpoint, precision="fp32", runtime="onnxruntime").inv_depth(frames),
