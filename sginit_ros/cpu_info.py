@@ -36,12 +36,41 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def reference_dis_ms(calls: int = 15) -> float:
+    """The machine's speed now: the median time of one DIS medium call (one OpenCV thread) on a fixed
+    192x640 pair. The same CPU model ran it in 7.3 to 18 ms within one evening (docs/RESULTS.md), so
+    a bench JSON carries it beside its figures."""
+    import time
+
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    a = cv2.GaussianBlur((rng.random((192, 640)) * 255).astype(np.uint8), (7, 7), 2)
+    b = np.roll(a, 3, axis=1)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        dis.calc(a, b, None)
+        times = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            dis.calc(a, b, None)
+            times.append(time.perf_counter() - t0)
+    finally:
+        cv2.setNumThreads(threads)
+    return round(1e3 * float(np.median(times)), 2)
+
+
 def machine_summary() -> dict:
-    """A JSON-ready description for bench output (torch's thread count when torch is loaded)."""
+    """A JSON-ready description for bench output (torch's thread count when torch is loaded), with
+    the machine's speed at the time (reference_dis_ms)."""
     import sys
 
     flags = cpu_flags()
-    out = {"cpu": cpu_model(), "cores": os.cpu_count(), "flags": {f: f in flags for f in FLAGS_OF_INTEREST}}
+    out = {"cpu": cpu_model(), "cores": os.cpu_count(), "flags": {f: f in flags for f in FLAGS_OF_INTEREST},
+           "reference_dis_ms": reference_dis_ms()}
     torch = sys.modules.get("torch")
     if torch is not None:
         out["torch_threads"] = torch.get_num_threads()
