@@ -179,12 +179,12 @@ def main() -> None:
     frames = [src[i].image for i in range(len(src))]
     result = {"size": args.size, "drive": f"{args.preset} seed {args.seed}", "params": args.param,
               "runs": [run_rate(frames, src.gt_poses, src.K, r, args.frames, args.size, args.domain, args.param) for r in args.rates]}
-    result["engine"] = _node_engine(h, w, args.param)
+    result["engine"] = node_engine(h, w, args.param)
     result["machine"] = machine_summary()
     print(json.dumps(result, indent=2))
 
 
-def _node_engine(h: int, w: int, params: list[str]) -> dict:
+def node_engine(h: int, w: int, params: list[str]) -> dict:
     """The settings vo_node resolves for these parameters (it logs the same at start)."""
     import yaml
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from engine_memory import ping_pong  # noqa: E402  (this folder's scripts)
-from ros_latency import run_rate  # noqa: E402
+from ros_latency import node_engine, run_rate  # noqa: E402
 
 from sginit_ros.cpu_info import machine_summary  # noqa: E402
 from sginit_ros.data.synthetic import SyntheticSource  # noqa: E402
@@ -42,7 +42,8 @@ def main() -> None:
     rss = run["vo_node_rss_mb"]
     start = min((k for k in rss if k >= 1000), default=None)
     growth = round(rss[max(rss)] - rss[start], 1) if start is not None else None
-    print(json.dumps({"machine": machine_summary(), "drive": f"{args.preset} seed {args.seed}, ping-pong",
+    print(json.dumps({"machine": machine_summary(), "engine": node_engine(h, w, args.param),
+                      "drive": f"{args.preset} seed {args.seed}, ping-pong",
                       "rss_growth_mb_from_1000": growth, "max_growth_mb": args.max_growth_mb,
                       "memory_bound_met": growth is not None and growth <= args.max_growth_mb, **run}, indent=2))
 
