@@ -92,7 +92,7 @@ def main() -> None:
             against.append(_timed_run(drive, other, priors[1], 1))
     work = statistics.median(run["wall_s"] for run in runs[1])
     out = {"preset": args.preset, "seed": args.seed, "frames": args.frames, "size": list(args.size),
-           "mode": args.mode, "priors": None if priors[1] is None else args.priors, "rounds": args.rounds,
+           "mode": args.mode, "rounds": args.rounds,
            "work_cpu_s": round(work, 2),
            # (at one thread CPU time equals wall time: a check that nothing else ran meanwhile)
            "one_thread_cpu_over_wall": round(statistics.median(run["cpu_s"] / run["wall_s"] for run in runs[1]), 3),
@@ -113,8 +113,8 @@ def main() -> None:
                           "ate_sim3_pct": sorted({run["ate_sim3_pct"] for run in against})}
     out["config"] = None if args.config is None else str(args.config)
     out["machine"] = machine_summary()
-    out["priors"] = {"precision": cfg.init.priors_precision,
-                     "runtime": cfg.init.priors_runtime if priors[1] is None else priors[1].runtime}  # (as run)
+    out["priors"] = None if priors[1] is None else {"checkpoint": args.priors, "precision": cfg.init.priors_precision,
+                                                    "runtime": priors[1].runtime}  # (as run)
     out["engine"] = {**engine_summary(cfg), "thread_counts_timed": [1, args.threads]}
     print(json.dumps(out, indent=2))
 
