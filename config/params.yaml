@@ -39,7 +39,7 @@ vo_node:
       huber_px: 0.5          # Huber threshold of the BA flow residuals (BA-grid px; 0 = least squares)
       flow_preset: medium    # DIS preset of the update operator
       motion_filter_preset: auto  # DIS preset deciding keyframes; auto: medium for sginit, else ultrafast
-      flow_threads: 0        # edges the update operator measures at once (0 = auto: 2 in batch runs, 1 in vo_node)
+      flow_threads: 0        # edges the update operator measures at once, and the BA step's threads (0 = auto: 2 in batch runs, 1 in vo_node)
       flow_prewarp: true     # recomputed edges: DIS measures the residual against the image warped by the estimate
       flow_residual_preset: ''  # DIS preset of those residual looks ('' = flow_preset)
       fb_sigma: 0.5          # forward-backward consistency scale (px)

@@ -64,8 +64,8 @@ class FrontendConfig:
     # misses consistent-but-wrong matches at large motion
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
     motion_filter_preset: str = "auto"  # DIS preset deciding keyframes, or auto (the init mode's, live too)
-    flow_threads: int = 0  # edges (or an edge's two directions) measured at once, one DIS each; 0 = auto (2 in batch
-    # runs, 1 in vo_node, whose tracking thread competes); the numbers do not change
+    flow_threads: int = 0  # edges (or an edge's two directions) measured at once, one DIS each, and the window BA
+    # step's threads; 0 = auto (2 in batch runs, 1 in vo_node, whose tracking thread competes); the numbers do not change
     flow_prewarp: bool = True  # a recomputed edge's DIS measures the residual against the image warped by the
     # estimate's flow: DIS reads large flows short even from the true start
     flow_residual_preset: str = ""  # DIS preset of those residual looks; "" = flow_preset

@@ -3,8 +3,10 @@ Jacobians, the per-edge Hessian and gradient blocks, the depth blocks, the pose-
 and its Schur complement, the depth back-substitution, the cost, and the flows' information on
 depth. Each is one call per Gauss-Newton step over all edges (no per-op dispatch), float64
 throughout. Work is split by depth map (the edges leaving it) and the maps' partial sums are
-reduced in map order. The kernels are serial: the tracking and mapping threads call them at once,
-which numba's parallel threading layers do not allow, and each thread has a core of its own.
+reduced in map order. No numba parallel layer (the tracking and mapping threads call the kernels at
+once, which its threading layers do not allow) and no BLAS (its own pool spins on the cores the
+engine's threads use): the linearisation and the costs release the GIL, so that dba.py can give a
+disjoint range of maps or edges to a second thread (the same numbers to the last bit).
 
 Conventions as geometry/projective.py: poses world->camera, a pixel (u, v) of frame i with
 inverse depth d maps to P = R_ji [x, y, 1] + t_ji d in frame j; tangent vectors (tau, phi),
@@ -88,14 +90,15 @@ def induced_coords(G_ji, disp, src, K, h, w):
     return out
 
 
-@njit(cache=CACHE)
-def edge_costs(G_ji, disp, src, K, h, w, targets, weights, huber):
-    """(E,) each edge's weighted (Huber) squared residual."""
-    E = G_ji.shape[0]
+@njit(cache=CACHE, nogil=True)
+def edge_costs(G_ji, disp, src, K, h, w, targets, weights, huber, edges):
+    """Each listed edge's weighted (Huber) squared residual, in their order (threads may take
+    disjoint lists)."""
     n = h * w
     fx, fy, cx, cy = K[0], K[1], K[2], K[3]
-    out = np.zeros(E)
-    for e in range(E):
+    out = np.zeros(edges.shape[0])
+    for m in range(edges.shape[0]):
+        e = edges[m]
         R, t = G_ji[e, :3, :3].copy(), G_ji[e, :3, 3].copy()
         k = src[e]
         acc = 0.0
@@ -114,7 +117,7 @@ def edge_costs(G_ji, disp, src, K, h, w, targets, weights, huber):
                     w0 *= 2 * f - f * f
                     w1 *= 2 * f - f * f
             acc += w0 * r0 * r0 + w1 * r1 * r1
-        out[e] = acc
+        out[m] = acc
     return out
 
 
@@ -143,28 +146,16 @@ def depth_information(G_ji, disp, src, K, h, w, weights, N):
 
 
 @njit(cache=CACHE)
-def linearize(G_ji, disp, K, h, w, targets, weights, huber, edge_start, edge_order, ii, var_i, var_j,
-              motion_only):
-    """Per edge its 6x6 block Hjj and gradient gj (pose j); per depth map its pixels' diagonal C and
-    gradient bz, and the pose-depth coupling per (map, free pose) slot: B (N, S, n, 6) with the
-    slot's pose index in slot_var (N, S), -1 for an unused slot. Edges are taken by source map
-    (edge_order[edge_start[k]:edge_start[k + 1]] leave map k); weights already include nothing
-    of validity (zero is no say)."""
-    E = G_ji.shape[0]
+def coupling_slots(edge_start, edge_order, var_i, var_j):
+    """(N, S) per depth map the free poses the edges leaving it touch, in order of first appearance
+    (-1 pads): the slots of its pose-depth coupling B, S as many as the fullest map needs."""
     N = edge_start.shape[0] - 1
-    n = h * w
-    fx, fy, cx, cy = K[0], K[1], K[2], K[3]
-    Hjj = np.zeros((E, 6, 6))
-    gj = np.zeros((E, 6))
-    C = np.zeros((N, n))
-    bz = np.zeros((N, n))
     S_max = 1
     for k in range(N):
         S_max = max(S_max, 2 * (edge_start[k + 1] - edge_start[k]))
     slot_var = np.full((N, S_max), -1, np.int64)
-    B = np.zeros((N, S_max, n, 6)) if not motion_only else np.zeros((N, 1, 1, 6))
+    used = 1
     for k in range(N):
-        # the free poses the edges leaving map k touch, in order of first appearance
         count = 0
         for q in range(edge_start[k], edge_start[k + 1]):
             e = edge_order[q]
@@ -178,6 +169,41 @@ def linearize(G_ji, disp, K, h, w, targets, weights, huber, edge_start, edge_ord
                 if not seen:
                     slot_var[k, count] = v
                     count += 1
+        used = max(used, count)
+    return slot_var[:, :used].copy()
+
+
+@njit(cache=CACHE)
+def linearize_outputs(E, N, n, slots, motion_only):
+    """Hjj, gj, C, bz, B uninitialised: linearize_maps zeroes the parts it fills."""
+    B = np.empty((N, 6 * slots, n)) if not motion_only else np.zeros((N, 6, 1))
+    return np.empty((E, 6, 6)), np.empty((E, 6)), np.empty((N, n)), np.empty((N, n)), B
+
+
+@njit(cache=CACHE, nogil=True)
+def linearize_maps(G_ji, disp, K, h, w, targets, weights, huber, edge_start, edge_order, var_i, var_j,
+                   motion_only, slot_var, k0, k1, Hjj, gj, C, bz, B):
+    """For depth maps k0..k1-1 and the edges leaving them, into linearize_outputs' arrays: per edge
+    its 6x6 block Hjj and gradient gj (pose j); per map its pixels' diagonal C and gradient bz, and
+    the pose-depth coupling per (map, free pose) slot: B (N, 6 S, n), slot s in rows 6s..6s+5
+    (pixels contiguous for the Schur complement's products), the slot's pose in slot_var (N, S)
+    (coupling_slots), -1 for an unused slot (its rows stay zero). Edges are taken by source map
+    (edge_order[edge_start[k]:edge_start[k + 1]] leave map k); weights hold no validity (zero is no
+    say). Each map's and edge's parts depend on nothing else: threads may fill disjoint ranges."""
+    n = h * w
+    fx, fy, cx, cy = K[0], K[1], K[2], K[3]
+    used = slot_var.shape[1]
+    for k in range(k0, k1):
+        C[k] = 0.0
+        bz[k] = 0.0
+        if not motion_only:
+            B[k] = 0.0
+        count = 0
+        while count < used and slot_var[k, count] >= 0:
+            count += 1
+        for q in range(edge_start[k], edge_start[k + 1]):
+            Hjj[edge_order[q]] = 0.0
+            gj[edge_order[q]] = 0.0
         for q in range(edge_start[k], edge_start[k + 1]):
             e = edge_order[q]
             R, t = G_ji[e, :3, :3].copy(), G_ji[e, :3, 3].copy()
@@ -223,17 +249,16 @@ def linearize(G_ji, disp, K, h, w, targets, weights, huber, edge_start, edge_ord
                     Ej[r] = W0 * J0[r] * jd0 + W1 * J1[r] * jd1
                 if sj >= 0:
                     for r in range(6):
-                        B[k, sj, p, r] += Ej[r]
+                        B[k, 6 * sj + r, p] += Ej[r]
                 if si >= 0:  # J_i = -J_j Ad(G_ji): E_i = -E_j Ad
                     for c in range(6):
                         acc = 0.0
                         for r in range(6):
                             acc += Ej[r] * Ad[r, c]
-                        B[k, si, p, c] -= acc
+                        B[k, 6 * si + c, p] -= acc
             for r in range(6):
                 for c in range(r):
                     Hjj[e, r, c] = Hjj[e, c, r]
-    return Hjj, gj, C, bz, B, slot_var
 
 
 @njit(cache=CACHE)
@@ -270,62 +295,72 @@ def _solve_depth_map(Cinv, v, gamma, b, has_rank1):
     return x
 
 
+@njit(cache=CACHE, fastmath={"reassoc", "contract"})
+def _dot(x, y):
+    """x . y along contiguous pixels (reassociated: vectorised, the same result on every call)."""
+    acc = 0.0
+    for p in range(x.shape[0]):
+        acc += x[p] * y[p]
+    return acc
+
+
+@njit(cache=CACHE)
+def _used_slots(slot_var, k):
+    count = 0
+    while count < slot_var.shape[1] and slot_var[k, count] >= 0:
+        count += 1
+    return count
+
+
 @njit(cache=CACHE)
 def schur_complement(H, g, B, slot_var, Cinv, bz, v, gamma, has_rank1):
     """S = H - sum_k B_k^T C_k^-1 B_k and rhs = g - sum_k B_k^T C_k^-1 bz_k, per depth map k over
-    its slots (their partial blocks summed in map order)."""
-    N, S_max = slot_var.shape
-    part = np.zeros((N, S_max, S_max, 6, 6))
-    part_g = np.zeros((N, S_max, 6))
-    for k in range(N):
-        count = 0
-        while count < S_max and slot_var[k, count] >= 0:
-            count += 1
-        xb = _solve_depth_map(Cinv[k], v[k], gamma[k], bz[k], has_rank1)
-        u = np.zeros((S_max, 6))  # B_a^T v: the rank-1 term's factor of every slot (all before the pairs)
-        if has_rank1:
-            for a in range(count):
-                u[a] = B[k, a].T @ v[k]
-        for a in range(count):
-            Ba = B[k, a]
-            part_g[k, a] = Ba.T @ xb
-            WBa = np.empty_like(Ba)
-            for q in range(Ba.shape[0]):
-                WBa[q] = Ba[q] * Cinv[k, q]
-            for b in range(a, count):
-                blk = WBa.T @ B[k, b]
-                if has_rank1:
-                    blk -= gamma[k] * np.outer(u[a], u[b])
-                part[k, a, b] = blk
-                if b != a:
-                    part[k, b, a] = blk.T
+    its used slots' rows (the maps' parts summed in map order). No BLAS: its thread pool would
+    spin on the cores the other engine threads use."""
+    N = slot_var.shape[0]
+    n = B.shape[2]
     S = H.copy()
     rhs = g.copy()
+    WB = np.empty(n)
     for k in range(N):
-        for a in range(S_max):
-            pa = slot_var[k, a]
-            if pa < 0:
-                continue
-            rhs[6 * pa:6 * pa + 6] -= part_g[k, a]
-            for b in range(S_max):
-                pb = slot_var[k, b]
-                if pb >= 0:
-                    S[6 * pa:6 * pa + 6, 6 * pb:6 * pb + 6] -= part[k, a, b]
+        m = 6 * _used_slots(slot_var, k)
+        xb = _solve_depth_map(Cinv[k], v[k], gamma[k], bz[k], has_rank1)
+        part = np.empty((m, m))
+        part_g = np.empty(m)
+        u = np.zeros(m)  # B^T v: the scale prior's rank-1 term's factor
+        for a in range(m):
+            part_g[a] = _dot(B[k, a], xb)
+            if has_rank1:
+                u[a] = _dot(B[k, a], v[k])
+            for p in range(n):
+                WB[p] = B[k, a, p] * Cinv[k, p]
+            for b in range(a, m):
+                part[a, b] = _dot(WB, B[k, b])
+        for a in range(m):
+            for b in range(a, m):
+                if has_rank1:
+                    part[a, b] -= gamma[k] * u[a] * u[b]
+                part[b, a] = part[a, b]
+        for a in range(m):
+            pa = 6 * slot_var[k, a // 6] + a % 6
+            rhs[pa] -= part_g[a]
+            for b in range(m):
+                S[pa, 6 * slot_var[k, b // 6] + b % 6] -= part[a, b]
     return S, rhs
 
 
 @njit(cache=CACHE)
 def back_substitute(B, slot_var, x, Cinv, bz, v, gamma, has_rank1):
     """(N, n) depth steps: C^-1 (bz - B x) per map."""
-    N, S_max = slot_var.shape
+    N = slot_var.shape[0]
     n = bz.shape[1]
     dd = np.zeros((N, n))
     for k in range(N):
         ex = np.zeros(n)
-        for a in range(S_max):
-            pa = slot_var[k, a]
-            if pa >= 0:
-                ex += B[k, a] @ x[6 * pa:6 * pa + 6]
+        for a in range(6 * _used_slots(slot_var, k)):
+            xa = x[6 * slot_var[k, a // 6] + a % 6]
+            for p in range(n):
+                ex[p] += B[k, a, p] * xa
         dd[k] = _solve_depth_map(Cinv[k], v[k], gamma[k], bz[k] - ex, has_rank1)
     return dd
 
@@ -344,12 +379,14 @@ def compile_all() -> float:
     Gji = relative_poses(G, ii, jj)
     targets = induced_coords(Gji, disp, ii, K, h, w)
     weights = np.ones_like(targets)
-    edge_costs(Gji, disp, ii, K, h, w, targets, weights, 0.5)
+    edge_costs(Gji, disp, ii, K, h, w, targets, weights, 0.5, np.array([1, 0]))
     depth_information(Gji, disp, ii, K, h, w, weights, N)
     var = np.array([-1, 0])
+    slot_var = coupling_slots(np.array([0, 1, 2]), np.array([0, 1]), var[ii], var[jj])
     for motion_only in (True, False):  # (the full one last: its outputs feed the Schur complement)
-        Hjj, gj, C, bz, B, slot_var = linearize(Gji, disp, K, h, w, targets, weights, 0.5, np.array([0, 1, 2]),
-                                                np.array([0, 1]), ii, var[ii], var[jj], motion_only)
+        Hjj, gj, C, bz, B = out = linearize_outputs(2, N, h * w, slot_var.shape[1], motion_only)
+        linearize_maps(Gji, disp, K, h, w, targets, weights, 0.5, np.array([0, 1, 2]), np.array([0, 1]), var[ii],
+                       var[jj], motion_only, slot_var, 0, N, *out)
     H, g = assemble_pose_system(Hjj, gj, Gji, var[ii], var[jj], 1)
     Cinv = 1.0 / (C + 1.0)
     v, gamma = np.zeros_like(C), np.zeros(N)

@@ -15,7 +15,9 @@ compiled (backend/ba_kernels.py); this module holds the step's logic in numpy, f
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -36,6 +38,7 @@ class BAParams:
     scale_weight: float = 0.0  # beta of the depth-scale prior, per pixel of a depth map
     huber_px: float = 0.0  # > 0: Huber loss on each pixel's residual (BA-grid px), else least squares
     motion_only: bool = False
+    threads: int = 1  # > 1: a step's linearisation and costs split over two threads (the same numbers)
 
 
 @dataclass
@@ -98,6 +101,12 @@ class ScalePrior:
     def jacobian(self, disps: torch.Tensor) -> torch.Tensor:
         """(N, n) each map's residual row."""
         return self.sqrt_beta * self.u / disps.reshape(self.u.shape)
+
+
+@lru_cache(maxsize=None)
+def helper_thread() -> ThreadPoolExecutor:
+    """The second thread of a two-thread BA step (the kernels release the GIL)."""
+    return ThreadPoolExecutor(1, thread_name_prefix="ba")
 
 
 def _np(t) -> np.ndarray:
@@ -189,10 +198,31 @@ def _problem(G: np.ndarray, D: np.ndarray, h: int, w: int, intrinsics, ii, jj, t
                     prior_ok, alpha, scale)
 
 
+def _split(problem: _Problem) -> int | None:
+    """The depth map where a two-thread step splits the edges in half (by the edges leaving each
+    map), or None where one thread does it all (params.threads 1, a motion-only or one-map window)."""
+    p = problem
+    N = len(p.edge_start) - 1
+    if p.params.threads < 2 or p.params.motion_only or N < 2:
+        return None
+    return int(min(max(np.searchsorted(p.edge_start, p.edge_start[-1] / 2), 1), N - 1))
+
+
 def _cost(problem: _Problem, G: np.ndarray, D: np.ndarray) -> float:
     p = problem
     Gji = kernels.relative_poses(G, p.ii, p.jj)
-    cost = float(kernels.edge_costs(Gji, D, p.ii, p.K, p.h, p.w, p.targets, p.weights, p.params.huber_px).sum())
+    args = (Gji, D, p.ii, p.K, p.h, p.w, p.targets, p.weights, p.params.huber_px)
+    split = _split(p)
+    if split is None:
+        per_edge = kernels.edge_costs(*args, np.arange(len(p.ii)))
+    else:  # (the edges leaving the first maps on the second thread; summed in edge order either way)
+        o = p.edge_order
+        e = int(p.edge_start[split])
+        first = helper_thread().submit(kernels.edge_costs, *args, o[:e])
+        rest = kernels.edge_costs(*args, o[e:])
+        per_edge = np.empty(len(o))
+        per_edge[o] = np.concatenate([first.result(), rest])
+    cost = float(per_edge.sum())
     if p.alpha > 0:
         diff = (D - p.prior)[p.prior_ok]
         cost += p.alpha * float((diff * diff).sum())
@@ -216,15 +246,31 @@ def _solve(A: np.ndarray, b: np.ndarray, lm: float, ep: float) -> np.ndarray | N
     return x if bool(np.isfinite(x).all()) else None
 
 
+def _linearize(problem: _Problem, Gji: np.ndarray, D: np.ndarray, var_i, var_j):
+    """kernels.linearize_maps over every map, split over two threads where _split says so:
+    (Hjj, gj, C, bz, B, slot_var)."""
+    p = problem
+    mo = p.params.motion_only
+    slot_var = kernels.coupling_slots(p.edge_start, p.edge_order, var_i, var_j)
+    N = len(p.edge_start) - 1
+    out = kernels.linearize_outputs(len(p.ii), N, p.h * p.w, slot_var.shape[1], mo)
+    args = (Gji, D, p.K, p.h, p.w, p.targets, p.weights, p.params.huber_px, p.edge_start, p.edge_order, var_i,
+            var_j, mo, slot_var)
+    split = _split(p)
+    first = None if split is None else helper_thread().submit(kernels.linearize_maps, *args, 0, split, *out)
+    kernels.linearize_maps(*args, split or 0, N, *out)
+    if first is not None:
+        first.result()
+    return (*out, slot_var)
+
+
 def _gauss_newton_step(problem: _Problem, G: np.ndarray, D: np.ndarray, lm: float):
     """(pose step (6M,), depth step (N, n) or None, pose system) or None for a singular system."""
     p = problem
     M = len(p.free)
     Gji = kernels.relative_poses(G, p.ii, p.jj)
     var_i, var_j = p.var[p.ii], p.var[p.jj]
-    Hjj, gj, C, bz, B, slot_var = kernels.linearize(Gji, D, p.K, p.h, p.w, p.targets, p.weights, p.params.huber_px,
-                                                    p.edge_start, p.edge_order, p.ii, var_i, var_j,
-                                                    p.params.motion_only)
+    Hjj, gj, C, bz, B, slot_var = _linearize(p, Gji, D, var_i, var_j)
     H, g = kernels.assemble_pose_system(Hjj, gj, Gji, var_i, var_j, M)
     if p.params.motion_only:
         dxi = _solve(H, g, lm, p.params.ep)

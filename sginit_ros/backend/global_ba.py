@@ -39,7 +39,8 @@ def refine_globally(graph: KeyframeGraph, operator, cfg: FrontendConfig, K_ba: t
     length_before = path_length(G)
     # DROID's backend damping (lm 1e-5, ep 1e-2): the window's ep 0.1 crawls along the weak
     # scale-drift direction of a long graph
-    params = BAParams(iterations=cfg.global_ba_iterations, lm=1e-5, ep=1e-2, prior_weight=0.0, huber_px=cfg.huber_px)
+    params = BAParams(iterations=cfg.global_ba_iterations, lm=1e-5, ep=1e-2, prior_weight=0.0, huber_px=cfg.huber_px,
+                      threads=cfg.flow_threads)
     report = None
     for n_round in range(cfg.global_ba_rounds):
         if log:

@@ -59,7 +59,8 @@ class Mapper:
         self.cfg, self.graph, self.initializer, self.operator = cfg, graph, initializer, operator
         self.scale, self._lock, self.grid_hw = scale, lock, grid_hw
         self.ba_params = BAParams(iterations=cfg.ba_iterations, prior_weight=cfg.depth_prior_weight,
-                                  scale_weight=cfg.depth_scale_weight, huber_px=cfg.huber_px)
+                                  scale_weight=cfg.depth_scale_weight, huber_px=cfg.huber_px,
+                                  threads=cfg.flow_threads)  # (the update operator's threads are idle during BA)
 
     @property
     def has_work(self) -> bool:

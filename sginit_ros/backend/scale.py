@@ -31,9 +31,10 @@ def scaled_about_first(G: torch.Tensor, disp: torch.Tensor, s: float) -> tuple[t
     """The same map s times larger about the first camera's centre c0: every camera keeps its
     rotation, t_k -> s t_k + (s - 1) R_k c0, inverse depth -> disp / s (the flows are unchanged)."""
     c0 = -(G[0, :3, :3].T @ G[0, :3, 3])
-    G = G.clone()
-    G[:, :3, 3] = s * G[:, :3, 3] + (s - 1) * (G[:, :3, :3] @ c0)
-    return G, disp / s
+    scaled = G.clone()
+    scaled[:, :3, 3] = s * G[:, :3, 3] + (s - 1) * (G[:, :3, :3] @ c0)
+    scaled[0] = G[0]  # (unchanged in exact arithmetic: the gauge, to the last bit)
+    return scaled, disp / s
 
 
 def observed_prior_scale(depthnet, G, disp, tw, ii, jj, K_ba) -> float | None:

@@ -2,6 +2,8 @@
 reference (test/backend/reference_dba.py) on windows captured from real runs: the warm-up, the
 sliding window, the motion filter's motion-only BA, the depth and depth-scale priors, and the
 final global BA. Poses and depths agree to 1e-6 relative."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -79,6 +81,29 @@ def test_compiled_steps_match_the_reference_on_captured_windows(captured):
         assert report.cost_after == pytest.approx(report_ref.cost_after, rel=TOLERANCE, abs=1e-12), (label, kind)
 
 
+def test_a_two_thread_step_gives_the_one_thread_numbers_to_the_last_bit(captured):
+    """BAParams.threads 2 (batch runs): a step's linearisation and costs split by depth map."""
+    split = 0
+    for label, args, kwargs in captured:
+        params = args[8] if len(args) > 8 else kwargs["params"]
+        if params.motion_only:
+            continue
+
+        def run(threads):
+            a, k = list(args), dict(kwargs)
+            if len(a) > 8:
+                a[8] = replace(params, threads=threads)
+            else:
+                k["params"] = replace(params, threads=threads)
+            return dense_ba(*a, **k)
+
+        one, two = run(1), run(2)
+        assert torch.equal(one[0], two[0]) and torch.equal(one[1], two[1]), (label, _kind(args, kwargs))
+        assert one[2].cost_after == two[2].cost_after and one[2].iterations == two[2].iterations
+        split += args[1].shape[0] >= 2
+    assert split >= 10  # (windows of two maps or more: the split ran)
+
+
 def test_induced_flow_and_depth_information_match_the_reference(captured):
     for _, args, _ in captured[:12]:
         G, disp, K, ii, jj, _, weights = args[:7]
@@ -102,4 +127,4 @@ def test_the_kernels_are_compiled_once_per_install():
     assert "compiled (or loaded from numba's cache)" in out.stdout
     cache = Path(ba_kernels.__file__).parent / "__pycache__"
     indexed = {p.name.split(".")[1].split("-")[0] for p in cache.glob("ba_kernels.*.nbi")}
-    assert {"linearize", "schur_complement", "back_substitute", "edge_costs", "induced_coords"} <= indexed
+    assert {"linearize_maps", "schur_complement", "back_substitute", "edge_costs", "induced_coords"} <= indexed
