@@ -160,6 +160,9 @@ class OpenVinoRunner:
 
     def __init__(self, depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int], bf16: bool = False,
                  threads: int = 0):
+        # importing openvino starts a thread that sends usage statistics to Intel: a robot's VO
+        # does not phone home (a user's own OPENVINO_TELEMETRY_OPTOUT wins)
+        os.environ.setdefault("OPENVINO_TELEMETRY_OPTOUT", "1")
         try:
             import openvino as ov
         except ImportError as exc:  # pragma: no cover - a pinned dependency

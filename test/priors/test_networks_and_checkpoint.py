@@ -1,4 +1,5 @@
 import argparse
+import os
 import re
 from pathlib import Path
 
@@ -209,6 +210,25 @@ def test_exported_graphs_are_cached_by_the_networks_weights_and_settings(checkpo
     monkeypatch.setenv("SGINIT_CACHE_DIR", str(tmp_path / "a_file"))  # (no folder can be made there)
     assert torch.allclose(Priors(checkpoint, precision="fp32", runtime="onnxruntime").inv_depth(frames),
                           first.inv_depth(frames), rtol=1e-5)
+
+
+def test_the_openvino_runtime_sends_no_usage_statistics(tmp_path):
+    """openvino's import starts a telemetry sender unless OPENVINO_TELEMETRY_OPTOUT is set."""
+    import subprocess
+    import sys
+
+    script = ("import threading\n"
+              "from sginit_ros.priors.api import Priors\n"
+              "from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint\n"
+              "p = Priors(new_checkpoint(PriorsMeta(height=64, width=128)), runtime='openvino')\n"
+              "assert p.runtime == 'openvino'\n"
+              "import time; time.sleep(0.3)\n"
+              "print(sorted(t.name for t in threading.enumerate()))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENVINO_TELEMETRY_OPTOUT"}
+    env["SGINIT_CACHE_DIR"] = str(tmp_path)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "MainThread" in out.stdout and "telemetry" not in out.stdout
 
 
 def test_openvino_gives_the_checkpoints_outputs_in_fp32_and_near_them_in_bf16(checkpoint):
