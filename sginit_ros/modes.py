@@ -98,3 +98,10 @@ def engine_summary(cfg) -> dict:
             "priors_runtime": cfg.init.priors_runtime, "engine_threads": cfg.engine_threads,
             "flow_threads": fe.flow_threads, "motion_filter_preset": fe.motion_filter_preset,
             "mapping_schedule": fe.mapping_schedule}
+
+
+def engine_summaries(cfg, modes) -> dict[str, dict]:
+    """engine_summary per init mode of a run that covers several (`sginit bench`): cfg with each mode,
+    resolved as a batch run (the modes' auto settings differ, e.g. the motion filter's preset)."""
+    return {m: engine_summary(resolve_auto(dataclasses.replace(cfg, init=dataclasses.replace(cfg.init, mode=m))))
+            for m in modes}

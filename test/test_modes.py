@@ -78,3 +78,14 @@ def test_the_engine_summary_names_resolved_values():
     summary = engine_summary(resolve_auto(from_flat({"init.mode": "sginit"}), NODE_LIVE))
     assert summary["init_mode"] == "sginit" and summary["engine_threads"] == 1 and summary["flow_threads"] == 1
     assert summary["priors_runtime"] in ("onnxruntime", "openvino") and "auto" not in summary.values()
+
+
+def test_a_bench_over_several_modes_names_each_ones_engine():
+    """`sginit bench` JSON: each mode resolves its own auto settings."""
+    from sginit_ros.modes import engine_summaries
+
+    engines = engine_summaries(from_flat({"init.mode": "default"}), ("default", "sginit"))
+    assert [e["init_mode"] for e in engines.values()] == ["default", "sginit"]
+    assert (engines["default"]["motion_filter_preset"], engines["sginit"]["motion_filter_preset"]) == (
+        "ultrafast", "medium")
+    assert all("auto" not in e.values() and e["flow_threads"] == 2 for e in engines.values())

@@ -157,11 +157,9 @@ def _cmd_bench(args) -> int:
                               kitti=args.kitti)
     summary = ablation.summarise(rows)
     from sginit_ros.cpu_info import machine_summary
-    from sginit_ros.modes import resolve_auto
+    from sginit_ros.modes import engine_summaries
 
-    init = resolve_auto(cfg).init
-    print(json.dumps({"machine": machine_summary(), "priors_precision": init.priors_precision,
-                      "priors_runtime": init.priors_runtime,
+    print(json.dumps({"machine": machine_summary(), "engines": engine_summaries(cfg, suite.modes),
                       "suite": args.suite, "modes": list(suite.modes), "seeds": list(suite.seeds), "priors": priors,
                       "output": str(out),
                       "summary": summary, "runs": rows}, indent=2))
