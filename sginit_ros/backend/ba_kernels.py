@@ -174,6 +174,15 @@ def coupling_slots(edge_start, edge_order, var_i, var_j):
 
 
 @njit(cache=CACHE)
+def _used_slots(slot_var, k):
+    """How many of map k's slots are in use (they come first)."""
+    count = 0
+    while count < slot_var.shape[1] and slot_var[k, count] >= 0:
+        count += 1
+    return count
+
+
+@njit(cache=CACHE)
 def linearize_outputs(E, N, n, slots, motion_only):
     """Hjj, gj, C, bz, B uninitialised: linearize_maps zeroes the parts it fills."""
     B = np.empty((N, 6 * slots, n)) if not motion_only else np.zeros((N, 6, 1))
@@ -192,15 +201,12 @@ def linearize_maps(G_ji, disp, K, h, w, targets, weights, huber, edge_start, edg
     say). Each map's and edge's parts depend on nothing else: threads may fill disjoint ranges."""
     n = h * w
     fx, fy, cx, cy = K[0], K[1], K[2], K[3]
-    used = slot_var.shape[1]
     for k in range(k0, k1):
         C[k] = 0.0
         bz[k] = 0.0
         if not motion_only:
             B[k] = 0.0
-        count = 0
-        while count < used and slot_var[k, count] >= 0:
-            count += 1
+        count = _used_slots(slot_var, k)
         for q in range(edge_start[k], edge_start[k + 1]):
             Hjj[edge_order[q]] = 0.0
             gj[edge_order[q]] = 0.0
@@ -302,14 +308,6 @@ def _dot(x, y):
     for p in range(x.shape[0]):
         acc += x[p] * y[p]
     return acc
-
-
-@njit(cache=CACHE)
-def _used_slots(slot_var, k):
-    count = 0
-    while count < slot_var.shape[1] and slot_var[k, count] >= 0:
-        count += 1
-    return count
 
 
 @njit(cache=CACHE)
