@@ -81,8 +81,19 @@ def test_compiled_steps_match_the_reference_on_captured_windows(captured):
         assert report.cost_after == pytest.approx(report_ref.cost_after, rel=TOLERANCE, abs=1e-12), (label, kind)
 
 
-def test_a_two_thread_step_gives_the_one_thread_numbers_to_the_last_bit(captured):
+def test_a_two_thread_step_gives_the_one_thread_numbers_to_the_last_bit(captured, monkeypatch):
     """BAParams.threads 2 (batch runs): a step's linearisation and costs split by depth map."""
+    import sginit_ros.backend.dba as dba_module
+
+    pool = dba_module.helper_thread()
+    handed = []  # the kernels given to the second thread
+
+    class Counting:
+        def submit(self, fn, *a):
+            handed.append(fn)
+            return pool.submit(fn, *a)
+
+    monkeypatch.setattr(dba_module, "helper_thread", lambda: Counting())
     split = 0
     for label, args, kwargs in captured:
         params = args[8] if len(args) > 8 else kwargs["params"]
@@ -97,11 +108,16 @@ def test_a_two_thread_step_gives_the_one_thread_numbers_to_the_last_bit(captured
                 k["params"] = replace(params, threads=threads)
             return dense_ba(*a, **k)
 
-        one, two = run(1), run(2)
+        one = run(1)
+        assert handed == []  # (one thread: nothing handed over)
+        two = run(2)
         assert torch.equal(one[0], two[0]) and torch.equal(one[1], two[1]), (label, _kind(args, kwargs))
         assert one[2].cost_after == two[2].cost_after and one[2].iterations == two[2].iterations
-        split += args[1].shape[0] >= 2
-    assert split >= 10  # (windows of two maps or more: the split ran)
+        if args[1].shape[0] >= 2:  # (windows of two maps or more: the split ran, both kernels)
+            assert {f.__name__ for f in handed} == {"linearize_maps", "edge_costs"}, (label, _kind(args, kwargs))
+            split += 1
+        handed.clear()
+    assert split >= 10
 
 
 def test_induced_flow_and_depth_information_match_the_reference(captured):
