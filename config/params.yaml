@@ -54,6 +54,8 @@ vo_node:
       global_ba_reuse_px: 0.0  # > 0: round 1 keeps the window's flow of an edge whose induced flow moved less (BA px)
       keyframe_removal_px: 0.0  # > 0: drop a keyframe whose neighbours are < 2x this apart
       mapping_schedule: auto    # pipelined (keyframe k optimised beside the tracker, applied when k+1 is made) | inline | auto: inline
+      defer_depth_prior: true  # background mapping: a new keyframe's DepthNet runs on the mapper thread
+      max_pending_keyframes: 1  # background mapping: up to this many waiting keyframes are mapped one per round
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)

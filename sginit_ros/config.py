@@ -86,6 +86,12 @@ class FrontendConfig:
     mapping_schedule: str = "auto"  # pipelined: keyframe k's window optimisation runs on a second thread while
     # the tracker goes on and is written back when keyframe k+1 is made (a fixed schedule: the same poses at any
     # speed that drops no frame); inline: before the next frame (vo_node live: on a background thread); auto: inline
+    defer_depth_prior: bool = True  # background mapping: a new keyframe's DepthNet runs on the mapper thread, not
+    # in its frame's track() (lower latency at keyframes; the motion filter meanwhile starts from a placeholder
+    # depth: as accurate over nine drives with the mapper one keyframe behind, docs/RESULTS.md)
+    max_pending_keyframes: int = 1  # background mapping: up to this many keyframes waiting are optimised one per
+    # window round, as in line; more, all in one round (the mapper catches up). 1: always all at once (more
+    # accurate one by one when replayed with a fixed lag, not yet shown live: docs/RESULTS.md)
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
@@ -177,7 +183,7 @@ class SginitConfig:
                 f"frontend.image_height/image_width ({fe.image_height}x{fe.image_width}) must be "
                 f"multiples of frontend.ba_downsample ({fe.ba_downsample})")
         for name in ("image_height", "image_width", "ba_downsample", "warmup_keyframes", "window_keyframes",
-                     "edge_radius", "init_edge_radius", "min_keyframe_gap"):
+                     "edge_radius", "init_edge_radius", "min_keyframe_gap", "max_pending_keyframes"):
             if getattr(fe, name) <= 0:
                 raise ConfigError(f"frontend.{name} must be positive, got {getattr(fe, name)}")
         if fe.min_keyframe_gap > fe.max_keyframe_gap:

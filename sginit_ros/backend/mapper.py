@@ -68,6 +68,13 @@ class Mapper:
         g = self.graph
         return bool(g.pending) and (g.initialized or len(g.active) >= self.cfg.warmup_keyframes)
 
+    def next_batch(self) -> list[int]:
+        """The pending keyframes the next window round takes: the oldest one, as in line; the warm-up's
+        all, and all when more than max_pending_keyframes wait (a mapper that fell behind catches up)."""
+        g = self.graph
+        return list(g.pending) if not g.initialized or len(g.pending) > self.cfg.max_pending_keyframes \
+            else g.pending[:1]
+
     # ------------------------------------------------------------------ depth priors
     def run_depth_priors(self) -> None:
         """DepthNet for the queued keyframes whose run track() deferred, outside the state
@@ -96,12 +103,13 @@ class Mapper:
         if not self.has_work:
             return None
         g = self.graph
-        for kid in g.pending:  # (queued after run_depth_priors: rare, so run here, in the lock)
+        pending = self.next_batch()
+        for kid in pending:  # (queued after run_depth_priors: rare, so run here, in the lock)
             kf = g.keyframes[kid]
             if kf.depth_input is not None:
                 self._set_depth_prior(kf, *self.initializer.depth_prior(kf.depth_input, g.keyframes_before(kid),
                                                                         self.grid_hw))
-        pending, g.pending = g.pending, []
+        g.pending = g.pending[len(pending):]  # (newer ones wait outside the window, as if not yet made)
         g.optimizing = list(pending)  # (not optimised until apply: the tracker keeps to the newest mapped one)
         warmup = not g.initialized
         if warmup:
@@ -111,7 +119,7 @@ class Mapper:
             g.connect_warmup()
         else:
             g.connect_new(pending)
-        ids = list(g.active)
+        ids = [k for k in g.active if k not in g.pending]
         pos = {k: n for n, k in enumerate(ids)}
         edges = [(i, j) for i, j in g.edges if i in pos and j in pos]
         # The two oldest poses stay fixed: they set the gauge and carry the scale forward

@@ -70,7 +70,7 @@ class KeyframeGraph:
 
     def connect_new(self, new_ids: list[int]) -> None:
         """Edges both ways from each new keyframe to its edge_radius predecessors; then the window
-        keeps its newest window_keyframes (older ones retire)."""
+        keeps its newest window_keyframes (older ones retire; pending ones, newer, do not count)."""
         for kid in new_ids:
             if kid not in self.active:
                 continue
@@ -78,7 +78,7 @@ class KeyframeGraph:
             for k in range(1, min(self.cfg.edge_radius, p) + 1):
                 other = self.active[p - k]
                 self.edges += [(kid, other), (other, kid)]
-        while len(self.active) > self.cfg.window_keyframes:
+        while len(self.active) - len(self.pending) > self.cfg.window_keyframes:
             self.retire(self.active.pop(0))
         self.edges = [(i, j) for i, j in self.edges if i in self.active and j in self.active]
 

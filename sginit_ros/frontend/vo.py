@@ -6,11 +6,10 @@ round of (update operator -> dense BA). Non-keyframes get a motion-only pose
 relative to their keyframe, and are interpolated between the refined keyframes
 in the final trajectory. No ROS imports.
 
-With background_mapping=True, track() stops after the motion filter (the
-"frontend" half: a pose for the frame, new keyframes queued) and map_pending(),
-called from another thread, runs the window optimisation over everything queued
-(DROID's frontend/backend split): a live caller's latency no longer includes the
-BA, and a mapper that falls behind optimises several new keyframes in one round.
+With background_mapping=True, track() stops after the motion filter (a pose for the frame, new
+keyframes queued) and map_pending(), called from another thread, runs the window optimisation of
+the oldest queued keyframe (DROID's frontend/backend split): a live caller's latency no longer
+includes the BA; a mapper over frontend.max_pending_keyframes behind takes all in one round.
 
 With frontend.mapping_schedule pipelined (frontend/pipelined.py) the split follows a fixed schedule
 instead: keyframe k's optimisation runs beside the tracker and is written back when keyframe
@@ -47,9 +46,8 @@ from sginit_ros.modes import resolve_frontend
 
 class VisualOdometry:
     """cfg: auto values resolve as in a batch run for the initializer's mode (modes.resolve_frontend).
-    background_mapping: see the module docstring. keep_retired_depth=False (vo_node): keyframes
-    leaving the window keep their pose only (bounded memory: no keyframes.npz), but for those the
-    final global BA can still reach when frontend.final_global_ba is on."""
+    background_mapping: see the module docstring. keep_retired_depth=False (vo_node): keyframes leaving
+    the window keep their pose only (no keyframes.npz), but those the final global BA can still reach."""
 
     def __init__(self, cfg: FrontendConfig | None = None, initializer: Initializer | None = None,
                  operator=None, background_mapping: bool = False, keep_retired_depth: bool = True):
@@ -110,9 +108,9 @@ class VisualOdometry:
         return self.mapper.has_work
 
     def map_pending(self) -> bool:
-        """Optimise what track() queued: the warm-up once it is complete, else one window
-        round over all new keyframes. Safe to call from another thread; returns whether
-        an optimisation ran."""
+        """Optimise what track() queued: the warm-up once it is complete, else a window round
+        over the next new keyframe(s) (Mapper.next_batch). Safe to call from another thread;
+        returns whether an optimisation ran (call again while has_pending)."""
         with self._map_lock:
             mapper = self.mapper
             mapper.run_depth_priors()
@@ -153,13 +151,17 @@ class VisualOdometry:
         self._frames_in_flight.clear()
 
     def finish(self) -> Trajectory:
-        """Every frame's pose: keyframes refined, non-keyframes interpolated between them
-        (what background mapping has not optimised yet is optimised first)."""
-        with self._lock:
-            self._settle()
-        self.map_pending()
+        """Every frame's pose (after map_all): keyframes refined, non-keyframes interpolated between them."""
+        self.map_all()
         with self._lock:
             return self.graph.trajectory()
+
+    def map_all(self) -> None:
+        """Optimise everything queued (the pipelined job in flight, every pending keyframe)."""
+        with self._lock:
+            self._settle()
+        while self.map_pending():
+            pass
 
     def refine_globally(self, log=None):
         """The final global BA (backend/global_ba.py) when frontend.final_global_ba (retired keyframes
@@ -167,9 +169,7 @@ class VisualOdometry:
         to refine. log(str): told of each round (200 keyframes take about a minute on 2 cores)."""
         if not self.cfg.final_global_ba:
             return None
-        with self._lock:
-            self._settle()
-        self.map_pending()
+        self.map_all()
         with self._lock:
             return refine_globally(self.graph, self.operator, self.cfg, self.K_ba, log)
 
@@ -313,9 +313,9 @@ class VisualOdometry:
     def _add_keyframe(self, frame: Frame, image: np.ndarray, motion: Motion | None = None) -> Keyframe:
         graph = self.graph
         history = [graph.keyframes[i] for i in graph.active]
-        # With background mapping DepthNet (~50 ms at 192x640 on 2 cores) runs on the mapper: the
-        # keyframe waits for it there anyway, and frames keep their latency
-        defer = self.background_mapping and self.initializer.defers_depth
+        # frontend.defer_depth_prior: DepthNet on the mapper (a keyframe's frame keeps its latency, but the
+        # motion filter's start until then comes from a placeholder depth: less accurate than in line)
+        defer = self.background_mapping and self.cfg.defer_depth_prior and self.initializer.defers_depth
         init = self.initializer.keyframe(image, history, self.grid_hw, graph.initialized, defer_depth=defer)
         G = init.G
         if history and motion is not None:

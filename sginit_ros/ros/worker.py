@@ -263,4 +263,5 @@ class VoWorker:
                     self._warn(f"publishing the map failed:\n{traceback.format_exc(limit=5)}")
             with self._cond:
                 self._map_busy = False
+                self._map_wanted = self._map_wanted or (ran and vo.has_pending)  # (one keyframe per run)
                 self._cond.notify_all()

@@ -319,23 +319,44 @@ def test_new_edges_start_from_the_chained_flow_unless_posenet_gave_the_pose(prio
     assert bool(asked) == uses_chain
 
 
-def test_background_mapping_runs_depthnet_on_the_mapper_not_in_track(priors, monkeypatch):
-    """DepthNet (the slow prior) waits for map_pending(); the keyframe then starts from it as in line."""
-    src = SyntheticSource("urban", frames=12, seed=7, size=(96, 320))
-    vo = build_vo(_cfg("sginit"), priors, background_mapping=True)
+def _run_until_a_keyframe_waits(vo, src, monkeypatch, priors):
+    """Track src until the map is initialised and a later keyframe waits for the mapper; returns the
+    DepthNet calls made by then after the warm-up and the waiting keyframes."""
     calls = []
     original = priors.inv_depth
     monkeypatch.setattr(priors, "inv_depth", lambda *a, **k: calls.append(1) or original(*a, **k))
-    for f in src:
-        vo.track(f)
-    assert not calls and vo.has_pending
-    waiting = [vo.keyframes[k] for k in vo.graph.pending]
+    frames = iter(src)
+    while not vo.initialized:
+        vo.track(next(frames))
+        vo.map_pending()
+    calls.clear()
+    while not vo.has_pending:
+        vo.track(next(frames))
+    return calls, [vo.keyframes[k] for k in vo.graph.pending]
+
+
+def test_background_mapping_defers_depthnet_to_the_mapper(priors, monkeypatch):
+    """frontend.defer_depth_prior (default): after the warm-up DepthNet (the slow prior) waits for
+    map_pending(); the keyframe then starts from it as in line."""
+    src = SyntheticSource("urban", frames=40, seed=7, size=(96, 320))
+    vo = build_vo(_cfg("sginit"), priors, background_mapping=True)
+    calls, waiting = _run_until_a_keyframe_waits(vo, src, monkeypatch, priors)
+    assert not calls and waiting
     assert all(k.depth_input is not None and k.prior_disp is None for k in waiting)
-    first = resize_frame(src[0], vo.size).image
+    image = waiting[0].depth_input
     assert vo.map_pending() and len(calls) == len(waiting)
     assert all(k.depth_input is None and k.prior_disp is not None for k in waiting)
-    expected = original(first, size=vo.grid_hw)[0, 0].double()
-    assert torch.allclose(vo.keyframes[0].prior_disp, expected, atol=1e-6)
+    expected = priors.inv_depth(image, size=vo.grid_hw)[0, 0].double()
+    assert torch.allclose(waiting[0].prior_disp, expected, atol=1e-6)
+
+
+def test_background_mapping_runs_depthnet_in_track_unless_deferred(priors, monkeypatch):
+    src = SyntheticSource("urban", frames=40, seed=7, size=(96, 320))
+    vo = build_vo(from_flat({"frontend.defer_depth_prior": False}, base=_cfg("sginit")), priors,
+                  background_mapping=True)
+    calls, waiting = _run_until_a_keyframe_waits(vo, src, monkeypatch, priors)
+    assert waiting and len(calls) >= len(waiting)
+    assert all(k.depth_input is None and k.prior_disp is not None for k in waiting)
 
 
 @pytest.mark.parametrize("mode, preset", [("default", "ultrafast"), ("default_cv", "ultrafast"), ("sginit", "medium"),

@@ -304,6 +304,42 @@ def test_keyframes_added_during_a_mapping_run_follow_the_optimised_window(urban)
     assert vo.has_pending  # the late keyframe waits for the next run
 
 
+def _lagging_mapper(urban, cfg, lag: int):
+    """A background-mapping VO after its warm-up with `lag` keyframes queued behind the mapper."""
+    vo = VisualOdometry(cfg, background_mapping=True)
+    frames = iter(urban)
+    while not vo.initialized:
+        vo.track(next(frames))
+        vo.map_pending()
+    while len(vo.graph.pending) < lag:
+        vo.track(next(frames))
+    return vo
+
+
+def test_a_lagging_mapper_optimises_one_keyframe_per_round_as_in_line(urban):
+    """With frontend.max_pending_keyframes above 1, queued keyframes are optimised one per window
+    round, the newer ones outside the window as if not yet made; the window's retirements count
+    only the planned keyframes."""
+    cfg = replace(SMALL, window_keyframes=SMALL.warmup_keyframes, max_pending_keyframes=3)
+    vo = _lagging_mapper(urban, cfg, lag=3)
+    queued = list(vo.graph.pending)
+    job = vo.mapper.plan(vo.K_ba)
+    assert job.ids[-1] == queued[0] and not set(queued[1:]) & set(job.ids)
+    assert len(job.ids) == cfg.window_keyframes and vo.graph.pending == queued[1:]
+    assert any(queued[0] in e for e in job.edges)  # (connected: its edges were made in this plan)
+    vo.mapper.apply(job, vo.mapper.optimize(job))
+    assert vo.map_pending() and vo.graph.pending == queued[2:]
+    traj = vo.finish()
+    assert not vo.has_pending and np.isfinite(traj.T_world_cam).all()
+
+
+def test_a_mapper_too_far_behind_takes_every_queued_keyframe_at_once(urban):
+    vo = _lagging_mapper(urban, SMALL, lag=2)  # (the default, 1: the schedule before one-by-one mapping)
+    queued = list(vo.graph.pending)
+    job = vo.mapper.plan(vo.K_ba)
+    assert job.ids[-len(queued):] == queued and not vo.graph.pending
+
+
 def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban, plain_run):
     cfg = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, keyframe_removal_px=2.0)
     vo = VisualOdometry(cfg)  # (removes 4 of 15 keyframes on this drive)
