@@ -14,6 +14,7 @@ together; --param sets it (and any other config value) for every schedule.
 
   .venv/bin/python bench/mapping_lag.py --presets fast turns urban --seeds 1 2 3 \\
       --schedules inline every:2 lag:1 --param frontend.max_pending_keyframes=3
+  .venv/bin/sginit synth --out D --preset fast --seed 1 && .venv/bin/python bench/mapping_lag.py --input D
 """
 import argparse
 import json
@@ -23,8 +24,9 @@ import sys
 from sginit_ros.config import SginitConfig, from_flat, with_global_ba
 from sginit_ros.cpu_info import machine_summary
 from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.engine import build_vo
+from sginit_ros.engine import build_vo, set_engine_threads
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
+from sginit_ros.modes import engine_summary, resolve_auto
 
 
 def parse_schedule(text: str) -> tuple[str, int]:
@@ -64,12 +66,31 @@ def run_schedule(cfg, frames, gt, schedule: tuple[str, int]) -> dict:
             "mapping_runs": vo.mapping_runs}
 
 
+def sources(args):
+    """(label, source with gt_poses) per drive: the --input folders, else the rendered presets x seeds."""
+    if args.input:
+        from sginit_ros.data.sources import open_source
+
+        for path in args.input:
+            src = open_source(path)
+            if getattr(src, "gt_poses", None) is None:
+                raise SystemExit(f"mapping_lag.py: {path} has no ground-truth poses")
+            yield path, src
+        return
+    for preset in args.presets:
+        for seed in args.seeds:
+            yield f"{preset} {seed}", SyntheticSource(preset, frames=args.frames, seed=seed)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--presets", nargs="+", default=["fast", "turns", "urban"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--input", nargs="+", default=[], metavar="DIR",
+                    help="recorded drives with ground truth (e.g. `sginit synth --out DIR` folders) instead of "
+                         "rendering --presets x --seeds in memory")
     ap.add_argument("--init", default="sginit", help="init mode (default sginit)")
     ap.add_argument("--schedules", nargs="+", type=parse_schedule, default=[("inline", 0), ("lag", 1)],
                     metavar="SCHEDULE", help="inline, every:B, lag:L (default: inline lag:1)")
@@ -82,20 +103,19 @@ def main() -> None:
         if not sep:
             ap.error(f"--param takes NAME=VALUE, got {item!r}")
         flat[name] = parse_value(value)
-    cfg = with_global_ba(from_flat(flat, base=SginitConfig()), "none")
+    cfg = resolve_auto(with_global_ba(from_flat(flat, base=SginitConfig()), "none"))
+    set_engine_threads(cfg)  # (as `sginit run`: --param engine_threads=N takes effect)
     names = [kind if kind == "inline" else f"{kind}:{n}" for kind, n in args.schedules]
     drives, per_schedule = [], {name: [] for name in names}
-    for preset in args.presets:
-        for seed in args.seeds:
-            src = SyntheticSource(preset, frames=args.frames, seed=seed)
-            frames = list(src)
-            row = {"preset": preset, "seed": seed}
-            for name, schedule in zip(names, args.schedules):
-                row[name] = run_schedule(cfg, frames, src.gt_poses, schedule)
-                per_schedule[name].append(row[name]["ate_sim3"])
-                print(f"{preset} {seed} {name}: ATE-dagger {row[name]['ate_sim3']} m", file=sys.stderr, flush=True)
-            drives.append(row)
-    print(json.dumps({"machine": machine_summary(), "init": args.init, "params": flat, "drives": drives,
+    for label, src in sources(args):
+        frames = list(src)
+        row = {"drive": label}
+        for name, schedule in zip(names, args.schedules):
+            row[name] = run_schedule(cfg, frames, src.gt_poses, schedule)
+            per_schedule[name].append(row[name]["ate_sim3"])
+            print(f"{label} {name}: ATE-dagger {row[name]['ate_sim3']} m", file=sys.stderr, flush=True)
+        drives.append(row)
+    print(json.dumps({"machine": machine_summary(), "engine": engine_summary(cfg), "params": flat, "drives": drives,
                       "median_ate_sim3": {k: statistics.median(v) for k, v in per_schedule.items()}}, indent=1))
 
 
