@@ -14,6 +14,7 @@ vo_node:
       camera_info_topic: /camera/camera_info
       compressed: false      # true: sensor_msgs/CompressedImage on image_topic
       queue_size: 4          # frames waiting for the worker thread
+      warmup_queue_size: 30  # with frontend.max_mapping_lag >= 0: frames held while a map session starts
       max_stamp_jump_s: 10.0 # refuse a frame stamped this much after the previous one (0 = no limit)
     frames:                  # REP 105
       odom_frame: odom
@@ -56,6 +57,7 @@ vo_node:
       mapping_schedule: auto    # pipelined (keyframe k optimised beside the tracker, applied when k+1 is made) | inline | auto: inline
       defer_depth_prior: true  # background mapping: a new keyframe's DepthNet runs on the mapper thread
       max_pending_keyframes: 1  # background mapping: up to this many waiting keyframes are mapped one per round
+      max_mapping_lag: -1  # background mapping: track() waits while more keyframes are with the mapper (-1: never)
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)

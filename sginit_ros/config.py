@@ -28,6 +28,7 @@ class InputConfig:
     camera_info_topic: str = "/camera/camera_info"
     compressed: bool = False  # subscribe to sensor_msgs/CompressedImage on image_topic
     queue_size: int = 4  # frames waiting for the worker; live mode drops the oldest
+    warmup_queue_size: int = 30  # with frontend.max_mapping_lag >= 0: the bound until drained after a warm-up
     max_stamp_jump_s: float = 10.0  # a frame stamped more than this after the previous one is refused (a clock
     # glitch), unless the next frame continues from it (a real gap: the tracker resets); 0 = no limit
 
@@ -92,6 +93,7 @@ class FrontendConfig:
     max_pending_keyframes: int = 1  # background mapping: up to this many keyframes waiting are optimised one per
     # window round, as in line; more, all in one round (the mapper catches up). 1: always all at once (more
     # accurate one by one when replayed with a fixed lag, not yet shown live: docs/RESULTS.md)
+    max_mapping_lag: int = -1  # background mapping: track() waits while more keyframes wait for the mapper; -1 never
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
@@ -186,6 +188,8 @@ class SginitConfig:
                      "edge_radius", "init_edge_radius", "min_keyframe_gap", "max_pending_keyframes"):
             if getattr(fe, name) <= 0:
                 raise ConfigError(f"frontend.{name} must be positive, got {getattr(fe, name)}")
+        if fe.max_mapping_lag < -1:
+            raise ConfigError(f"frontend.max_mapping_lag must be -1 (no bound) or >= 0, got {fe.max_mapping_lag}")
         if fe.min_keyframe_gap > fe.max_keyframe_gap:
             raise ConfigError(f"frontend.min_keyframe_gap ({fe.min_keyframe_gap}) must not exceed "
                               f"frontend.max_keyframe_gap ({fe.max_keyframe_gap})")
@@ -241,8 +245,9 @@ class SginitConfig:
             raise ConfigError(f"scale.camera_height_m must be >= 0 (0 = off), got {self.scale.camera_height_m}")
         if not 0 <= self.foxglove.port <= 65535:
             raise ConfigError(f"foxglove.port must be a TCP port (0-65535), got {self.foxglove.port}")
-        if self.input.queue_size < 1:
-            raise ConfigError(f"input.queue_size must be >= 1, got {self.input.queue_size}")
+        for name in ("queue_size", "warmup_queue_size"):
+            if getattr(self.input, name) < 1:
+                raise ConfigError(f"input.{name} must be >= 1, got {getattr(self.input, name)}")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError(f"device must be cpu, cuda or cuda:N, got {self.device!r}")
         return self

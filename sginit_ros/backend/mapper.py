@@ -58,6 +58,8 @@ class Mapper:
                  scale: ScaleKeeper, lock: threading.RLock, grid_hw: tuple[int, int]):
         self.cfg, self.graph, self.initializer, self.operator = cfg, graph, initializer, operator
         self.scale, self._lock, self.grid_hw = scale, lock, grid_hw
+        self._mapped = threading.Condition(lock)  # notified when a run is written back or fails
+        self.failed = False  # a run raised: nothing will clear its backlog (the caller resets)
         self.ba_params = BAParams(iterations=cfg.ba_iterations, prior_weight=cfg.depth_prior_weight,
                                   scale_weight=cfg.depth_scale_weight, huber_px=cfg.huber_px,
                                   threads=cfg.flow_threads)  # (the update operator's threads are idle during BA)
@@ -67,6 +69,22 @@ class Mapper:
         """New keyframes, or a complete warm-up."""
         g = self.graph
         return bool(g.pending) and (g.initialized or len(g.active) >= self.cfg.warmup_keyframes)
+
+    @property
+    def backlog(self) -> int:
+        """Keyframes the mapper has in hand or can take now (a warm-up still being collected: none)."""
+        g = self.graph
+        return len(g.optimizing) + (len(g.pending) if self.has_work else 0)
+
+    def wait_for_backlog(self, max_lag: int, timeout: float) -> bool:
+        """Under the state lock (released while waiting): until at most max_lag keyframes are in the
+        mapper's hands (frontend.max_mapping_lag), a run failed, or timeout. Returns whether it caught up."""
+        return max_lag < 0 or self._mapped.wait_for(lambda: self.backlog <= max_lag or self.failed, timeout)
+
+    def notify(self, failed: bool = False) -> None:
+        """Under the state lock: a run was written back (or failed)."""
+        self.failed = self.failed or failed
+        self._mapped.notify_all()
 
     def next_batch(self) -> list[int]:
         """The pending keyframes the next window round takes: the oldest one, as in line; the warm-up's

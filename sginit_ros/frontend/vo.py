@@ -9,7 +9,8 @@ in the final trajectory. No ROS imports.
 With background_mapping=True, track() stops after the motion filter (a pose for the frame, new
 keyframes queued) and map_pending(), called from another thread, runs the window optimisation of
 the oldest queued keyframe (DROID's frontend/backend split): a live caller's latency no longer
-includes the BA; a mapper over frontend.max_pending_keyframes behind takes all in one round.
+includes the BA; a mapper over frontend.max_pending_keyframes behind takes all in one round, and
+with frontend.max_mapping_lag >= 0 track() waits for a mapper that many keyframes behind.
 
 With frontend.mapping_schedule pipelined (frontend/pipelined.py) the split follows a fixed schedule
 instead: keyframe k's optimisation runs beside the tracker and is written back when keyframe
@@ -31,7 +32,7 @@ from sginit_ros.backend.mapper import Mapper
 from sginit_ros.backend.scale import ScaleKeeper
 from sginit_ros.config import FrontendConfig
 from sginit_ros.data.frame import Frame, fit_frame
-from sginit_ros.frontend import covariance
+from sginit_ros.frontend.frame_pose import frame_pose
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
 from sginit_ros.frontend.keyframe_pose import two_view_guess, two_view_rotation
@@ -39,9 +40,10 @@ from sginit_ros.frontend.motion_filter import Motion, MotionFilter
 from sginit_ros.frontend.pipelined import PipelinedMapping
 from sginit_ros.frontend.types import Keyframe, Status, Trajectory, TrackResult
 from sginit_ros.geometry.camera import scale_intrinsics
-from sginit_ros.geometry.flow import compose_flows, photometric_check, upsample_flow
-from sginit_ros.geometry.lie import se3_inv
+from sginit_ros.geometry.flow import upsample_flow
 from sginit_ros.modes import resolve_frontend
+
+MAPPER_WAIT_S = 10.0  # the most track() waits for the mapper (a stalled one must not stall the tracker)
 
 
 class VisualOdometry:
@@ -59,6 +61,7 @@ class VisualOdometry:
         self._pipeline = PipelinedMapping()
         self._frames_in_flight = deque(maxlen=8)  # pipelined: (frame log row, motion check) since the keyframe
         self.mapping_runs = 0  # optimisations written back (a caller publishes the map when it grows)
+        self.mapping_wait_timeouts = 0  # track() calls that gave up waiting on frontend.max_mapping_lag
         self._lock = threading.RLock()  # the map state, between track() and map_pending()
         self._map_lock = threading.Lock()  # one mapping run at a time
         self.size = (self.cfg.image_height, self.cfg.image_width)
@@ -95,12 +98,19 @@ class VisualOdometry:
         """The frame's pose. A new keyframe is optimised before returning unless
         background_mapping is set (then map_pending() does it)."""
         with self._lock:
+            if self.waits_for_mapper and not self.mapper.wait_for_backlog(self.cfg.max_mapping_lag, MAPPER_WAIT_S):
+                self.mapping_wait_timeouts += 1
             result, kf = self._track_frame(frame)
         if kf is None or self.background_mapping or self.pipelined:
             return result
         self.map_pending()
         with self._lock:
             return self._keyframe_result(frame, kf, result.notes)
+
+    @property
+    def waits_for_mapper(self) -> bool:
+        """Whether track() waits for a mapper that falls behind (frontend.max_mapping_lag)."""
+        return self.background_mapping and self.cfg.max_mapping_lag >= 0
 
     @property
     def has_pending(self) -> bool:
@@ -118,7 +128,12 @@ class VisualOdometry:
                 job = mapper.plan(self.K_ba)
             if job is None:
                 return False
-            result = mapper.optimize(job)
+            try:
+                result = mapper.optimize(job)
+            except BaseException:
+                with self._lock:
+                    mapper.notify(failed=True)  # (a tracker waiting on the lag bound goes on; the caller resets)
+                raise
             with self._lock:
                 self._apply(job, result)
             return True
@@ -131,6 +146,7 @@ class VisualOdometry:
             self._just_lost = True
             self._new_session()
         self.mapping_runs += 1
+        self.mapper.notify()
         return outcome
 
     def _settle(self) -> None:
@@ -288,27 +304,8 @@ class VisualOdometry:
         return init
 
     def _frame_pose(self, last: Keyframe, image, flow, check) -> tuple[np.ndarray, tuple]:
-        """T_last_cam of a frame from the motion filter's flow against keyframe `last`, and the
-        covariances (of its world pose, and its own part against the keyframe; None without information).
-        When `last` still waits for the mapper, its depth is only an initial guess: the pose is then taken
-        against the newest optimised keyframe, through the chained flow."""
-        if not self.graph.initialized:
-            return np.eye(4), (None, None)
-        ref = last
-        if last.id in self.graph.pending or last.id in self.graph.optimizing:
-            mapped = self.graph.mapped_ids()
-            chain = self.graph.chain_flow(mapped[-1], last.id) if mapped else None
-            if chain is not None:
-                ref = self.graph.keyframes[mapped[-1]]
-                check = photometric_check(ref.image, image, compose_flows(chain, flow))
-        T_ref_cam, information = self.motion.pose_against(ref, check, self.K_ba)
-        T_last_cam = T_ref_cam if ref is last else (last.G @ se3_inv(ref.G)).numpy() @ T_ref_cam
-        if ref.cov_world is None or information is None:
-            return T_last_cam, (None, None)
-        T = self.graph.world_pose(ref) @ T_ref_cam
-        rel = covariance.camera_to_world(T, covariance.block_covariance(information, 0,
-                                                                        self.cfg.covariance_flow_sigma_px))
-        return T_last_cam, (ref.cov_world + rel, rel)
+        return frame_pose(self.graph, self.motion, self.K_ba, self.cfg.covariance_flow_sigma_px, last, image,
+                          flow, check)
 
     def _add_keyframe(self, frame: Frame, image: np.ndarray, motion: Motion | None = None) -> Keyframe:
         graph = self.graph

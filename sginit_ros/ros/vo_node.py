@@ -165,6 +165,7 @@ def _make_node_class():
                                            view=self.view)
             self.worker = VoWorker(make_vo, self._on_output, self.get_logger().warning, live=live,
                                    queue_size=self.cfg.input.queue_size, background_mapping=background,
+                                   warmup_queue_size=self.cfg.input.warmup_queue_size,
                                    on_mapped=self.outputs.publish_map, max_stamp_jump_s=self.cfg.input.max_stamp_jump_s)
             self.live = live
             # (coroutines: while they wait for the worker, the executor goes on taking images)

@@ -39,7 +39,9 @@ class VoWorker:
     """Bounded queue in front of the engine.
 
     live=True: a full queue drops its oldest frame (counted), so the newest
-    image is always the next one processed; live=False (replay): submit blocks
+    image is always the next one processed (where the tracker waits for the mapper,
+    frontend.max_mapping_lag, the queue holds up to warmup_queue_size frames from a map session's
+    start until it has drained after the warm-up: tracked late, not lost); live=False (replay): submit blocks
     until there is room, so every frame is processed in order.
     background_mapping=True: new keyframes are optimised on a mapper thread
     (frames keep flowing meanwhile); on_mapped(vo) runs there after each
@@ -51,7 +53,7 @@ class VoWorker:
     def __init__(self, make_vo: Callable, on_output: Callable[[WorkerOutput], None],
                  log_warning: Callable[[str], None], live: bool = True, queue_size: int = 4,
                  background_mapping: bool = False, on_mapped: Callable | None = None,
-                 max_stamp_jump_s: float = 0.0):
+                 max_stamp_jump_s: float = 0.0, warmup_queue_size: int = 0):
         self._make_vo = make_vo
         self.background_mapping = background_mapping
         self._on_mapped = on_mapped
@@ -60,6 +62,8 @@ class VoWorker:
         self._warn = log_warning
         self.live = live
         self.queue_size = max(1, int(queue_size))
+        self.warmup_queue_size = max(self.queue_size, int(warmup_queue_size))
+        self._holding = False  # the queue bound is warmup_queue_size (a map session starts, the tracker waits)
         self._queue: collections.deque = collections.deque()
         self._calls: collections.deque = collections.deque()
         self._cond = threading.Condition()
@@ -93,7 +97,12 @@ class VoWorker:
             if self._stopping:
                 return False
             if self.live:
-                while len(self._queue) >= self.queue_size:
+                # (held from a session's start until the queue has drained after its warm-up)
+                if not self.vo.initialized and self.vo.waits_for_mapper:
+                    self._holding = True
+                elif len(self._queue) < self.queue_size:
+                    self._holding = False
+                while len(self._queue) >= (self.warmup_queue_size if self._holding else self.queue_size):
                     self._queue.popleft()
                     self.stats["dropped"] += 1
             else:
@@ -220,6 +229,10 @@ class VoWorker:
             self._warn(f"engine error on frame {frame.index} (tracker reset):\n{traceback.format_exc(limit=5)}")
             self._reset("engine error")
             return
+        if self.vo.mapping_wait_timeouts:
+            self._warn(f"frame {frame.index}: the mapper did not catch up within frontend.max_mapping_lag's wait; "
+                       "tracking went on without it")
+            self.vo.mapping_wait_timeouts = 0
         self._proc_ms.append(1000 * (time.perf_counter() - t))
         self.last_accepted = time.monotonic()
         self._last_stamp, self._last_K, self._last_size = frame.stamp_ns, frame.K, frame.size

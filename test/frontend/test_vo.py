@@ -340,6 +340,73 @@ def test_a_mapper_too_far_behind_takes_every_queued_keyframe_at_once(urban):
     assert job.ids[-len(queued):] == queued and not vo.graph.pending
 
 
+def _with_mapper_thread(vo, frames, after_track=None):
+    """Track `frames` while a second thread loops map_pending() (as vo_node's mapper does; a run
+    that raises ends the loop); returns the results."""
+    stop, errors = threading.Event(), []
+
+    def mapper():
+        while not stop.is_set():
+            try:
+                if not vo.map_pending():
+                    time.sleep(0.002)
+            except RuntimeError as exc:
+                errors.append(exc)
+                return
+
+    thread = threading.Thread(target=mapper)
+    thread.start()
+    results = []
+    try:
+        for f in frames:
+            results.append(vo.track(f))
+            if after_track is not None:
+                after_track(vo)
+    finally:
+        stop.set()
+        thread.join()
+    return results, errors
+
+
+def test_a_tracker_that_waits_for_the_mapper_gives_the_in_line_map(urban):
+    """frontend.max_mapping_lag: track() waits while more keyframes are in the mapper's hands; at 0
+    the map is the in-line run's to the last bit, however slow the mapper; at 1 the mapper stays
+    at most one keyframe behind."""
+    inline = VisualOdometry(SMALL, operator=_SlowOperator(0.0))  # (the same operator settings)
+    for f in urban:
+        inline.track(f)
+    expected = inline.finish()
+    serial = VisualOdometry(replace(SMALL, max_mapping_lag=0), operator=_SlowOperator(0.01), background_mapping=True)
+    assert serial.waits_for_mapper and not VisualOdometry(SMALL, background_mapping=True).waits_for_mapper
+    _with_mapper_thread(serial, urban)
+    traj = serial.finish()
+    assert np.array_equal(traj.is_keyframe, expected.is_keyframe)
+    assert np.array_equal(traj.T_world_cam, expected.T_world_cam) and serial.mapping_wait_timeouts == 0
+
+    def backlogs(lag):
+        seen = []
+        vo = VisualOdometry(replace(SMALL, max_mapping_lag=lag, max_pending_keyframes=8),
+                            operator=_SlowOperator(0.03), background_mapping=True)
+        _with_mapper_thread(vo, urban, lambda vo: seen.append(vo.mapper.backlog) if vo.initialized else None)
+        return seen
+
+    # (after the warm-up: at most one waited when the frame came, and the frame may add one)
+    assert 1 <= max(backlogs(1)) <= 2
+    assert max(backlogs(-1)) > 2  # (without the bound this mapper falls behind)
+
+
+def test_a_failed_mapping_run_does_not_leave_the_tracker_waiting(urban):
+    class FailingOperator(_SlowOperator):
+        def targets(self, *args, **kwargs):
+            raise RuntimeError("mapper failure")
+
+    vo = VisualOdometry(replace(SMALL, max_mapping_lag=0), operator=FailingOperator(0.0), background_mapping=True)
+    start = time.perf_counter()
+    results, errors = _with_mapper_thread(vo, urban)
+    assert len(results) == len(urban) and errors and vo.mapper.failed
+    assert time.perf_counter() - start < 5 and vo.mapping_wait_timeouts == 0  # (no wait ran to its timeout)
+
+
 def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban, plain_run):
     cfg = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2, keyframe_removal_px=2.0)
     vo = VisualOdometry(cfg)  # (removes 4 of 15 keyframes on this drive)

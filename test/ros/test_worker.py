@@ -93,3 +93,28 @@ def test_a_live_worker_with_pipelined_mapping_gives_the_batch_runs_poses(urban):
     assert worker.stats["dropped"] == 0 and len(outputs) == len(urban)
     assert np.array_equal(worker.vo.finish().T_world_cam, expected)
     assert mapped and mapped == sorted(set(mapped))  # once per run written back, in order
+
+
+def test_a_live_worker_whose_tracker_waits_holds_the_warmups_frames(urban):
+    """With frontend.max_mapping_lag the tracker waits for the warm-up's optimisation: a live queue
+    then holds up to warmup_queue_size frames instead of dropping them (a gap there ruins the
+    warm-up); without the bound the queue keeps its size."""
+    from dataclasses import replace
+
+    frames = list(urban)[:30]
+
+    def drops(lag: int) -> tuple[int, int]:
+        cfg = replace(SMALL, max_mapping_lag=lag)
+        outputs = []
+        worker = VoWorker(lambda: VisualOdometry(cfg, background_mapping=True), outputs.append, print, live=True,
+                          queue_size=2, warmup_queue_size=len(frames), background_mapping=True)
+        worker.start()
+        for f in frames:  # (a burst: far faster than the tracker)
+            worker.submit(FrameItem(f, "cam", time.monotonic_ns()))
+        assert worker.wait_idle(timeout=120)
+        worker.stop()
+        return worker.stats["dropped"], len(outputs)
+
+    assert drops(0) == (0, len(frames))
+    dropped, tracked = drops(-1)
+    assert dropped > 0 and dropped + tracked == len(frames)
