@@ -9,6 +9,9 @@ Schedules (one per run, all on the same drives):
   lag:L       after each frame, the oldest keyframe is mapped while more than L wait (L=1: every
               keyframe is made against an unoptimised predecessor, the pattern of a mapper that
               just keeps up)
+  hold:W      lag:1, but the warm-up's optimisation is written back only after W more keyframes
+              (planned when the warm-up is complete, as a mapper thread does while the tracker goes
+              on: the pattern of a live run's first second)
 frontend.max_pending_keyframes decides whether waiting keyframes are mapped one per round or
 together; --param sets it (and any other config value) for every schedule.
 
@@ -33,9 +36,9 @@ def parse_schedule(text: str) -> tuple[str, int]:
     kind, _, n = text.partition(":")
     if kind == "inline" and not n:
         return kind, 0
-    if kind in ("every", "lag") and n.isdigit() and int(n) >= 1:
+    if kind in ("every", "lag", "hold") and n.isdigit() and int(n) >= 1:
         return kind, int(n)
-    raise argparse.ArgumentTypeError(f"schedule must be inline, every:B or lag:L (B, L >= 1), got {text!r}")
+    raise argparse.ArgumentTypeError(f"schedule must be inline, every:B, lag:L or hold:W (B, L, W >= 1), got {text!r}")
 
 
 def parse_value(text: str):
@@ -51,13 +54,21 @@ def parse_value(text: str):
 def run_schedule(cfg, frames, gt, schedule: tuple[str, int]) -> dict:
     kind, n = schedule
     vo = build_vo(cfg, background_mapping=kind != "inline")
+    warmup = None  # hold:W: (the warm-up's job, its result, the active keyframe count to write it back at)
     for frame in frames:
         vo.track(frame)
         graph = vo.graph
         if kind == "every" and (len(graph.pending) >= n or not graph.initialized):
             vo.map_all()
-        elif kind == "lag":
-            while (not graph.initialized and vo.has_pending) or len(graph.pending) > n:
+        elif kind == "hold" and not graph.initialized:
+            if warmup is None and vo.has_pending:
+                job = vo.mapper.plan(vo.K_ba)
+                warmup = (job, vo.mapper.optimize(job), len(graph.active) + n)
+            elif warmup is not None and len(graph.active) >= warmup[2]:
+                vo.mapper.apply(*warmup[:2])
+        elif kind in ("lag", "hold"):
+            lag = n if kind == "lag" else 1
+            while (not graph.initialized and vo.has_pending) or len(graph.pending) > lag:
                 if not vo.map_pending():
                     break
     traj = vo.finish()
@@ -93,7 +104,7 @@ def main() -> None:
                          "rendering --presets x --seeds in memory")
     ap.add_argument("--init", default="sginit", help="init mode (default sginit)")
     ap.add_argument("--schedules", nargs="+", type=parse_schedule, default=[("inline", 0), ("lag", 1)],
-                    metavar="SCHEDULE", help="inline, every:B, lag:L (default: inline lag:1)")
+                    metavar="SCHEDULE", help="inline, every:B, lag:L, hold:W (default: inline lag:1)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="a config value for every run, e.g. frontend.max_pending_keyframes=3 (repeatable)")
     args = ap.parse_args()
