@@ -276,6 +276,7 @@ def _make_node_class():
             values = dict(self.gate.counts)
             values.update({f"worker_{k}": v for k, v in w.stats.items()})
             values.update({"queue_drops": w.stats["dropped"], "queued": w.queued, "keyframes": w.vo.keyframe_count,
+                           "mapper_backlog": w.vo.mapper.backlog,  # (keyframes waiting for or in the optimisation)
                            "fps": round(w.processing_fps, 2),
                            "latency_ms_median": round(float(np.median(lat)), 1) if lat is not None else -1,
                            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1) if lat is not None else -1,

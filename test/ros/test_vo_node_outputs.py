@@ -98,6 +98,7 @@ def test_live_stream_outputs_and_services(ros_context, venv_bin, drive, tmp_path
         assert spin_until(node, accounted, 60.0), got["diag"][-1] if got["diag"] else "no diagnostics"
         d = got["diag"][-1]
         assert d["images"] >= 20 and d["malformed_image"] == 0  # best-effort QoS may lose a few under load
+        assert 0 <= d["mapper_backlog"] <= d["keyframes"]
         n_before = len(got["odom"])
 
         source = KittiOdometry(drive)
