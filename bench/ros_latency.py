@@ -63,7 +63,7 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     node = rclpy.create_node("sginit_bench_camera")
     img_pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
     info_pub = node.create_publisher(CameraInfo, "/camera/camera_info", 10)
-    latencies, diag, poses, sent = [], {}, [], {}
+    latencies, diag, poses, sent, backlog = [], {}, [], {}, []
 
     def on_odom(msg):
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -75,6 +75,7 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
         for st in arr.status:
             if st.name.startswith("sginit_ros"):
                 diag.update({kv.key: kv.value for kv in st.values})
+                backlog.append(int(diag.get("mapper_backlog", -1)))  # (1 Hz: how far the mapper fell behind)
 
     node.create_subscription(Odometry, "/vo_node/odometry", on_odom, 100)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
@@ -129,7 +130,8 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
             "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1), "vo_node_rss_mb": rss,
             "odometry_ate_sim3_pct_of_path": live_ate, **final,
-            "keyframes": int(diag.get("keyframes", -1)), "tracker_resets": int(diag.get("worker_resets", -1)),
+            "keyframes": int(diag.get("keyframes", -1)), "mapper_backlog_max": max(backlog, default=-1),
+            "tracker_resets": int(diag.get("worker_resets", -1)),
             "engine_errors": int(diag.get("worker_engine_errors", -1)), "vo_node_exit": vo.returncode}
 
 

@@ -12,6 +12,7 @@ from sginit_ros.engine import build_vo
 from sginit_ros.modes import INIT_MODES as MODE_TABLE
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
+from test.frontend.mapper_thread import track_with_mapper_thread
 
 
 @pytest.fixture(scope="module")
@@ -368,3 +369,18 @@ def test_auto_motion_filter_preset_is_medium_for_sginit_only(priors, mode, prese
     cfg = _cfg(mode)
     cfg.frontend.motion_filter_preset = "fast"  # an explicit preset wins
     assert build_vo(cfg, None if mode.startswith("default") else priors).motion.preset == "fast"
+
+
+@pytest.mark.parametrize("defer", [True, False])
+def test_a_tracker_waiting_for_the_mapper_gives_sginits_in_line_map(priors, defer):
+    """frontend.max_mapping_lag 0 with SG-Init: a mapper thread, DepthNet deferred to it or not,
+    and still the in-line run's map to the last bit."""
+    src = SyntheticSource("urban", frames=24, seed=7, size=(96, 320))
+    inline = build_vo(_cfg("sginit"), priors)
+    for f in src:
+        inline.track(f)
+    vo = build_vo(from_flat({"frontend.max_mapping_lag": 0, "frontend.defer_depth_prior": defer},
+                            base=_cfg("sginit")), priors, background_mapping=True)
+    assert not track_with_mapper_thread(vo, src)[1]
+    assert vo.mapping_runs >= 2 and vo.mapping_wait_timeouts == 0
+    assert np.array_equal(vo.finish().T_world_cam, inline.finish().T_world_cam)

@@ -1,5 +1,4 @@
 """The VO facade on rendered drives and on awkward input."""
-import threading
 import time
 from dataclasses import replace
 
@@ -17,6 +16,7 @@ from sginit_ros.frontend.types import Status
 from sginit_ros.frontend.vo import VisualOdometry
 from sginit_ros.geometry.lie import se3_exp
 from sginit_ros.geometry.projective import induced_flow
+from test.frontend.mapper_thread import track_with_mapper_thread
 
 SMALL = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2)
 
@@ -211,20 +211,8 @@ def test_background_mapping_queues_keyframes_for_the_mapper(urban):
         n += 1
     assert not vo.initialized and vo.has_pending
     assert vo.map_pending() and vo.initialized and not vo.has_pending
-    stop = threading.Event()
-
-    def mapper():
-        while not stop.is_set():
-            if not vo.map_pending():
-                time.sleep(0.002)
-
-    thread = threading.Thread(target=mapper)
-    thread.start()
-    try:
-        results = [vo.track(f) for f in frames[n:]]
-    finally:
-        stop.set()
-        thread.join()
+    results, errors = track_with_mapper_thread(vo, frames[n:])
+    assert not errors
     assert all(np.isfinite(r.T_world_cam).all() for r in results)
     traj = vo.finish()
     assert not vo.has_pending and traj.T_world_cam.shape == (len(urban), 4, 4)
@@ -340,34 +328,6 @@ def test_a_mapper_too_far_behind_takes_every_queued_keyframe_at_once(urban):
     assert job.ids[-len(queued):] == queued and not vo.graph.pending
 
 
-def _with_mapper_thread(vo, frames, after_track=None):
-    """Track `frames` while a second thread loops map_pending() (as vo_node's mapper does; a run
-    that raises ends the loop); returns the results."""
-    stop, errors = threading.Event(), []
-
-    def mapper():
-        while not stop.is_set():
-            try:
-                if not vo.map_pending():
-                    time.sleep(0.002)
-            except RuntimeError as exc:
-                errors.append(exc)
-                return
-
-    thread = threading.Thread(target=mapper)
-    thread.start()
-    results = []
-    try:
-        for f in frames:
-            results.append(vo.track(f))
-            if after_track is not None:
-                after_track(vo)
-    finally:
-        stop.set()
-        thread.join()
-    return results, errors
-
-
 def test_a_tracker_that_waits_for_the_mapper_gives_the_in_line_map(urban):
     """frontend.max_mapping_lag: track() waits while more keyframes are in the mapper's hands; at 0
     the map is the in-line run's to the last bit, however slow the mapper; at 1 the mapper stays
@@ -378,7 +338,7 @@ def test_a_tracker_that_waits_for_the_mapper_gives_the_in_line_map(urban):
     expected = inline.finish()
     serial = VisualOdometry(replace(SMALL, max_mapping_lag=0), operator=_SlowOperator(0.01), background_mapping=True)
     assert serial.waits_for_mapper and not VisualOdometry(SMALL, background_mapping=True).waits_for_mapper
-    _with_mapper_thread(serial, urban)
+    track_with_mapper_thread(serial, urban)
     traj = serial.finish()
     assert np.array_equal(traj.is_keyframe, expected.is_keyframe)
     assert np.array_equal(traj.T_world_cam, expected.T_world_cam) and serial.mapping_wait_timeouts == 0
@@ -387,7 +347,7 @@ def test_a_tracker_that_waits_for_the_mapper_gives_the_in_line_map(urban):
         seen = []
         vo = VisualOdometry(replace(SMALL, max_mapping_lag=lag, max_pending_keyframes=8),
                             operator=_SlowOperator(0.03), background_mapping=True)
-        _with_mapper_thread(vo, urban, lambda vo: seen.append(vo.mapper.backlog) if vo.initialized else None)
+        track_with_mapper_thread(vo, urban, lambda vo: seen.append(vo.mapper.backlog) if vo.initialized else None)
         return seen
 
     # (after the warm-up: at most one waited when the frame came, and the frame may add one)
@@ -395,16 +355,18 @@ def test_a_tracker_that_waits_for_the_mapper_gives_the_in_line_map(urban):
     assert max(backlogs(-1)) > 2  # (without the bound this mapper falls behind)
 
 
-def test_a_failed_mapping_run_does_not_leave_the_tracker_waiting(urban):
+def test_a_failed_mapping_run_does_not_leave_the_tracker_waiting(urban, monkeypatch):
     class FailingOperator(_SlowOperator):
         def targets(self, *args, **kwargs):
             raise RuntimeError("mapper failure")
 
+    import sginit_ros.frontend.vo as vo_module
+
+    monkeypatch.setattr(vo_module, "MAPPER_WAIT_S", 2.0)  # (a wait the failure did not end runs into this)
     vo = VisualOdometry(replace(SMALL, max_mapping_lag=0), operator=FailingOperator(0.0), background_mapping=True)
-    start = time.perf_counter()
-    results, errors = _with_mapper_thread(vo, urban)
+    results, errors = track_with_mapper_thread(vo, urban)
     assert len(results) == len(urban) and errors and vo.mapper.failed
-    assert time.perf_counter() - start < 5 and vo.mapping_wait_timeouts == 0  # (no wait ran to its timeout)
+    assert vo.mapping_wait_timeouts == 0  # (the failure ended the wait, not the timeout)
 
 
 def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban, plain_run):
