@@ -77,6 +77,17 @@ def run_schedule(cfg, frames, gt, schedule: tuple[str, int]) -> dict:
             "mapping_runs": vo.mapping_runs}
 
 
+def config_values(ap: argparse.ArgumentParser, args) -> dict:
+    """The flat config of --init and the --param NAME=VALUE items (an ill-formed item: ap.error)."""
+    flat = {"init.mode": args.init}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--param takes NAME=VALUE, got {item!r}")
+        flat[name] = parse_value(value)
+    return flat
+
+
 def sources(args):
     """(label, source with gt_poses) per drive: the --input folders, else the rendered presets x seeds."""
     if args.input:
@@ -108,12 +119,7 @@ def main() -> None:
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="a config value for every run, e.g. frontend.max_pending_keyframes=3 (repeatable)")
     args = ap.parse_args()
-    flat = {"init.mode": args.init}
-    for item in args.param:
-        name, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--param takes NAME=VALUE, got {item!r}")
-        flat[name] = parse_value(value)
+    flat = config_values(ap, args)
     cfg = resolve_auto(with_global_ba(from_flat(flat, base=SginitConfig()), "none"))
     set_engine_threads(cfg)  # (as `sginit run`: --param engine_threads=N takes effect)
     names = [kind if kind == "inline" else f"{kind}:{n}" for kind, n in args.schedules]
