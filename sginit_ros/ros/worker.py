@@ -221,7 +221,7 @@ class VoWorker:
         if reason:
             self._reset(reason)
         t = time.perf_counter()
-        runs = self.vo.mapping_runs
+        runs, timeouts = self.vo.mapping_runs, self.vo.mapping_wait_timeouts
         try:
             result = self.vo.track(frame)
         except Exception:  # noqa: BLE001 - an engine failure must not take the node down
@@ -229,10 +229,9 @@ class VoWorker:
             self._warn(f"engine error on frame {frame.index} (tracker reset):\n{traceback.format_exc(limit=5)}")
             self._reset("engine error")
             return
-        if self.vo.mapping_wait_timeouts:
+        if self.vo.mapping_wait_timeouts != timeouts:
             self._warn(f"frame {frame.index}: the mapper did not catch up within frontend.max_mapping_lag's wait; "
                        "tracking went on without it")
-            self.vo.mapping_wait_timeouts = 0
         self._proc_ms.append(1000 * (time.perf_counter() - t))
         self.last_accepted = time.monotonic()
         self._last_stamp, self._last_K, self._last_size = frame.stamp_ns, frame.K, frame.size
