@@ -58,22 +58,30 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None, view=Non
 def to_metres(vo, traj, depths: dict, height_m: float, skip: int = 0, log=None) -> dict:
     """Trajectory and keyframe depths (in place) in metres by the camera's height above the road
     (frontend/metric_scale.py), measured on the keyframes after the first `skip` (the warm-up's,
-    whose depth the flat start still shapes); the scale found, or None where no keyframe showed
-    a road."""
-    from sginit_ros.frontend.metric_scale import metric_scale
+    whose depth the flat start still shapes), each refined photometrically where it still holds
+    its image (the final global BA's keyframes do); the scale found, or None where no keyframe
+    showed a road."""
+    from sginit_ros.frontend.metric_scale import RoadView, metric_scale
 
     K_ba = getattr(vo, "K_ba", None)
-    measured = [depths[k] for k in sorted(depths)]
-    measured = measured[skip:] if len(measured) > skip else measured
-    scale, used = metric_scale(measured, K_ba.numpy(), height_m) if K_ba is not None and depths else (None, 0)
+    by_frame = {kf.frame_index: kf for kf in getattr(vo, "keyframes", {}).values()}
+    views = []
+    for k in sorted(depths):
+        kf = by_frame.get(k)
+        image = None if kf is None else kf.image
+        views.append(RoadView(depths[k], image, None if image is None else kf.G.numpy(), 0 if kf is None else kf.session))
+    views = views[skip:] if len(views) > skip else views
+    found = metric_scale(views, K_ba.numpy(), height_m, K=getattr(vo, "K_full", None)) \
+        if K_ba is not None and views else {"metres_per_map_unit": None}
+    scale = found["metres_per_map_unit"]
     if scale is None:
         if log:
             log("metric scale: no keyframe showed a road plane; the trajectory stays in map units")
-        return {"metres_per_map_unit": None, "keyframes": 0, "camera_height_m": height_m}
+        return {"metres_per_map_unit": None, "keyframes": 0, "refined_keyframes": 0, "camera_height_m": height_m}
     traj.T_world_cam[:, :3, 3] *= scale
     for k in depths:
         depths[k] = depths[k] / scale
-    return {"metres_per_map_unit": scale, "keyframes": used, "camera_height_m": height_m}
+    return {**found, "camera_height_m": height_m}
 
 
 def show(view, vo, frame, result) -> None:

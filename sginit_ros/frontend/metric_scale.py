@@ -4,16 +4,44 @@ the camera's distance to it in map units, against the true height, is the map's 
 median over keyframes is kept, so trajectories and depth come out in metres.
 
 The plane is found by RANSAC among the lower BA-grid rows' points, with its normal near the
-camera's down axis (optical frame: y down) so that walls and cars are not taken for the road."""
+camera's down axis (optical frame: y down) so that walls and cars are not taken for the road.
+
+The map's near road is too far (it leaves the image by the next keyframe and is measured only
+through a large backward flow, which DIS reads short), so the depth plane alone overstates the
+height by 5-20%. Where a keyframe still holds its image, the plane's height and pitch are refined
+photometrically: the road ahead of the camera, warped into the previous keyframe (where it is
+further away and still in view) through the plane's homography, must match that image."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import cv2
 import numpy as np
 
 LOWER_SHARE = 0.4  # the image's lower rows searched for the road
-MAX_TILT_DEG = 30.0  # the road's normal within this of the camera's down axis
+MAX_TILT_DEG = 15.0  # the road's normal within this of the camera's down axis (a car's camera looks level)
 INLIER_SHARE = 0.03  # a point on the plane is within this share of the camera height of it
 MIN_INLIERS = 30
 ITERATIONS = 200
+# photometric refinement: the lane ahead (the lower rows' middle half of the columns), textured pixels
+CENTRE_SHARE = 0.5
+MIN_GRADIENT = 20.0  # Sobel magnitude (grey levels): flat asphalt says nothing about the plane
+MIN_PIXELS = 200
+MAX_PIXELS = 8000  # textured pixels used at most (an even subsample): the cost per keyframe stays bounded
+HEIGHT_FACTORS = np.geomspace(0.6, 1.6, 35)  # around the depth plane's height
+PITCH_OFFSETS_DEG = np.arange(-4.0, 4.01, 1.0)  # the depth plane's tilt is off by a few degrees too
+MIN_REFINED = 10  # fewer refined keyframes than this: the depth planes' median is kept
+MAX_REFINED = 60  # keyframe pairs refined at most (evenly spread): a long run's cost stays bounded
+
+
+@dataclass
+class RoadView:
+    """One keyframe as the scale sees it: BA-grid inverse depth (map units), and where it still has
+    them its grey working-resolution image and world->camera pose."""
+    inv_depth: np.ndarray
+    image: np.ndarray | None = None
+    G: np.ndarray | None = None
+    session: int = 0  # (poses of different map sessions are not comparable)
 
 
 def road_points(inv_depth: np.ndarray, K_ba) -> np.ndarray:
@@ -28,8 +56,8 @@ def road_points(inv_depth: np.ndarray, K_ba) -> np.ndarray:
     return np.stack([(u[ok] - cx) / fx * z, (v[ok] - cy) / fy * z, z], -1)
 
 
-def camera_height(points: np.ndarray, rng: np.random.Generator) -> float | None:
-    """The camera's distance to the road plane in the points' units, or None without a plane."""
+def road_plane(points: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+    """(unit normal pointing down, the camera's distance to the plane) in the points' units, or None."""
     if len(points) < MIN_INLIERS:
         return None
     best, best_count = None, 0
@@ -59,16 +87,80 @@ def camera_height(points: np.ndarray, rng: np.random.Generator) -> float | None:
     normal = np.linalg.svd(inliers - centre, full_matrices=False)[2][-1]
     if normal[1] < 0:
         normal = -normal
-    return float(abs(normal @ centre))
+    return normal, float(abs(normal @ centre))
 
 
-def metric_scale(keyframe_depths, K_ba, height_m: float, seed: int = 0) -> tuple[float | None, int]:
-    """(metres per map unit, keyframes that gave a plane): the median over keyframes of the true
-    height over the camera's height above the road found in each one's depth."""
+def camera_height(points: np.ndarray, rng: np.random.Generator) -> float | None:
+    """The camera's distance to the road plane in the points' units, or None without a plane."""
+    plane = road_plane(points, rng)
+    return None if plane is None else plane[1]
+
+
+def _pitched(normal: np.ndarray, degrees: float) -> np.ndarray:
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) @ normal
+
+
+def refined_height(image: np.ndarray, G: np.ndarray, earlier_image: np.ndarray, earlier_G: np.ndarray,
+                   K: np.ndarray, normal: np.ndarray, height: float) -> float | None:
+    """The plane's height (map units) whose homography best maps the lane ahead in `image` onto
+    `earlier_image` (median grey-level error over textured pixels), searched over HEIGHT_FACTORS and
+    PITCH_OFFSETS_DEG around the depth plane (normal, height); None where too few pixels land."""
+    h, w = image.shape[:2]
+    grey = image.astype(np.float32)
+    r0, c0, c1 = int(h * (1 - LOWER_SHARE)), int(w * (0.5 - CENTRE_SHARE / 2)), int(w * (0.5 + CENTRE_SHARE / 2))
+    v, u = np.mgrid[r0:h, c0:c1]
+    gradient = np.hypot(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))[r0:h, c0:c1]
+    textured = gradient > MIN_GRADIENT
+    if textured.sum() < MIN_PIXELS:
+        return None
+    keep = slice(None, None, -(-int(textured.sum()) // MAX_PIXELS))
+    rays = np.stack([u[textured][keep], v[textured][keep], np.ones(len(u[textured][keep]))], -1) @ np.linalg.inv(K).T
+    reference = grey[r0:h, c0:c1][textured][keep]
+    T = earlier_G @ np.linalg.inv(G)  # this camera -> the earlier one
+    KR, Kt = K @ T[:3, :3], K @ T[:3, 3]
+    target = earlier_image.astype(np.float32)
+
+    best_error, best_height = np.inf, None
+    for pitch in PITCH_OFFSETS_DEG:  # (every factor at once: the projection is affine in the height)
+        along = rays @ _pitched(normal, pitch)
+        ahead = along > 1e-3
+        A = (rays * (height / np.where(ahead, along, 1.0))[:, None]) @ KR.T
+        f = HEIGHT_FACTORS[:, None]  # (factors, pixels) below
+        z = f * A[:, 2] + Kt[2]
+        x, y = (f * A[:, 0] + Kt[0]) / np.maximum(z, 1e-9), (f * A[:, 1] + Kt[1]) / np.maximum(z, 1e-9)
+        inside = ahead & (z > 1e-9) & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+        warped = cv2.remap(target, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR)
+        errors = np.abs(warped - reference)
+        for n in np.flatnonzero(inside.sum(1) >= MIN_PIXELS):
+            e = float(np.median(errors[n][inside[n]]))
+            if e < best_error:
+                best_error, best_height = e, float(HEIGHT_FACTORS[n] * height)
+    return best_height
+
+
+def metric_scale(views, K_ba, height_m: float, K: np.ndarray | None = None, seed: int = 0) -> dict:
+    """Metres per map unit from keyframes in order (RoadView, or bare BA-grid inverse depths):
+    the median over keyframes of the true height over the camera's height above the road, refined
+    photometrically against the previous keyframe where both hold image and pose (and K, the
+    working resolution's intrinsics, is given) and enough of them do. Returns the scale (None
+    without any road plane), the keyframes that gave a plane and those refined."""
     rng = np.random.default_rng(seed)
-    ratios = []
-    for inv_depth in keyframe_depths:
-        h = camera_height(road_points(np.asarray(inv_depth, dtype=np.float64), K_ba), rng)
-        if h is not None and h > 0:
-            ratios.append(height_m / h)
-    return (float(np.median(ratios)) if ratios else None), len(ratios)
+    views = [v if isinstance(v, RoadView) else RoadView(np.asarray(v)) for v in views]
+    planes = [road_plane(road_points(np.asarray(v.inv_depth, dtype=np.float64), K_ba), rng) for v in views]
+    depth_ratios = [height_m / p[1] for p in planes if p is not None and p[1] > 0]
+    pairs = [n for n in range(1, len(views)) if planes[n] is not None and K is not None and
+             views[n].session == views[n - 1].session and
+             all(x.image is not None and x.G is not None for x in views[n - 1:n + 1])]
+    if len(pairs) > MAX_REFINED:
+        pairs = [pairs[int(i)] for i in np.linspace(0, len(pairs) - 1, MAX_REFINED).round()]
+    refined = []
+    if len(pairs) >= MIN_REFINED:
+        for n in pairs:
+            height = refined_height(views[n].image, np.asarray(views[n].G, np.float64), views[n - 1].image,
+                                    np.asarray(views[n - 1].G, np.float64), np.asarray(K, np.float64), *planes[n])
+            if height is not None and height > 0:
+                refined.append(height_m / height)
+    ratios = refined if len(refined) >= MIN_REFINED else depth_ratios
+    return {"metres_per_map_unit": float(np.median(ratios)) if ratios else None,
+            "keyframes": len(depth_ratios), "refined_keyframes": len(refined) if ratios is refined else 0}

@@ -33,7 +33,8 @@ Publishes:   ~/odometry (nav_msgs/Odometry, every processed frame, stamped
              ws://foxglove.host:foxglove.port (loopback by default).
 Services:    ~/reset (std_srvs/Trigger), ~/save_trajectory (std_srvs/Trigger:
              TUM and KITTI files in a new folder in output.trajectory_dir;
-             refined first with frontend.final_global_ba, as at shutdown).
+             refined first with frontend.final_global_ba, as at shutdown; in
+             metres with scale.camera_height_m, which the live topics ignore).
 Frames:      odom_frame -> base_frame (if set, via base_from_camera = T_base_cam)
              or the camera frame (frames.camera_frame, else the image frame_id).
 
@@ -67,11 +68,20 @@ def save_trajectory_files(trajectory, root: str | Path) -> list[str]:
     return [str(tum), str(kitti)]
 
 
-def refined_trajectory(vo):
+def refined_trajectory(vo, camera_height_m: float = 0.0, skip: int = 0, log=None):
     """The trajectory to write: with frontend.final_global_ba, refined by the global BA over what it can
-    still reach first (tracking waits meanwhile); else the window's."""
+    still reach first (tracking waits meanwhile); else the window's. camera_height_m > 0: in metres by
+    the road plane of the keyframes that still hold depth (pipeline.to_metres; `skip`: the warm-up's)."""
     vo.refine_globally()  # (a no-op without frontend.final_global_ba)
-    return vo.finish()
+    trajectory = vo.finish()
+    if camera_height_m > 0 and len(trajectory.stamps_ns):
+        from sginit_ros.pipeline import to_metres
+
+        found = to_metres(vo, trajectory, vo.keyframe_depths(), camera_height_m, skip, log)
+        if log and found["metres_per_map_unit"] is not None:
+            log(f"metric scale {found['metres_per_map_unit']:.4g} m per map unit from {found['keyframes']} "
+                f"keyframes' road plane ({found['refined_keyframes']} refined from their images)")
+    return trajectory
 
 
 class _Yield:
@@ -127,6 +137,9 @@ def _make_node_class():
             fe = cfg.frontend
             self.get_logger().info(f"engine: init {cfg.init.mode}, {torch.get_num_threads()} torch thread(s), "
                                    f"{fe.flow_threads} DIS thread(s), on {cfg.device}")
+            if cfg.scale.camera_height_m > 0:
+                self.get_logger().info(f"scale.camera_height_m {cfg.scale.camera_height_m:g}: the trajectory written "
+                                       "on ~/save_trajectory and at shutdown is in metres; live topics stay in map units")
             if init_mode(cfg.init.mode).bundle_adjustment:
                 self.get_logger().info(f"engine: motion filter DIS {fe.motion_filter_preset} (frontend."
                                        f"motion_filter_preset {declared.frontend.motion_filter_preset}), scale anchor "
@@ -249,6 +262,10 @@ def _make_node_class():
                 response.success, response.message = False, str(exc)
             return response
 
+        def _trajectory_to_write(self, vo):
+            return refined_trajectory(vo, self.cfg.scale.camera_height_m, self.cfg.frontend.warmup_keyframes,
+                                      self.get_logger().info)
+
         def _write_trajectory(self, traj) -> list[str]:
             if len(traj.stamps_ns) == 0:
                 return []
@@ -256,7 +273,7 @@ def _make_node_class():
 
         async def _srv_save(self, request, response):
             try:
-                traj = await _worker_result(self.worker.call_soon(refined_trajectory), SERVICE_TIMEOUT_S)
+                traj = await _worker_result(self.worker.call_soon(self._trajectory_to_write), SERVICE_TIMEOUT_S)
                 files = self._write_trajectory(traj)
                 response.success = bool(files)
                 response.message = " ".join(files) if files else "no frames tracked yet"
@@ -297,7 +314,7 @@ def _make_node_class():
             try:
                 vo = self.worker.vo
                 runs = vo.mapping_runs
-                trajectory = refined_trajectory(vo)  # (writes back what mapping still held)
+                trajectory = self._trajectory_to_write(vo)  # (writes back what mapping still held)
                 if (vo.background_mapping or vo.pipelined) and vo.mapping_runs != runs:
                     self.outputs.publish_map(vo)  # the last keyframes' Path and depth
                 files = self._write_trajectory(trajectory)

@@ -7,7 +7,7 @@ import pytest
 
 from sginit_ros.data.synth.trajectory import CAMERA_HEIGHT
 from sginit_ros.data.synthetic import SyntheticSource
-from sginit_ros.frontend.metric_scale import camera_height, metric_scale, road_points
+from sginit_ros.frontend.metric_scale import MIN_REFINED, RoadView, camera_height, metric_scale, road_points
 from sginit_ros.geometry.camera import scale_intrinsics
 
 
@@ -16,12 +16,13 @@ def drive():
     return SyntheticSource("urban", frames=6, seed=4, size=(96, 320))
 
 
-def _ba_grid(src, i, scale=1.0):
+def _ba_grid(src, i, scale=1.0, size=(96, 320)):
     """The BA grid's inverse depth (in map units `scale` times larger than metres) and its K."""
     depth = src.depth(i)
     inv = np.divide(1.0, depth, out=np.zeros_like(depth), where=depth > 0) / scale
-    K = scale_intrinsics(src[i].K, (96, 320), (12, 40))
-    return cv2.resize(inv.astype(np.float32), (40, 12), interpolation=cv2.INTER_AREA), \
+    grid = (size[0] // 8, size[1] // 8)
+    K = scale_intrinsics(src[i].K, size, grid)
+    return cv2.resize(inv.astype(np.float32), grid[::-1], interpolation=cv2.INTER_AREA), \
         np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
 
 
@@ -31,9 +32,32 @@ def test_the_road_under_the_horizon_gives_the_cameras_height(drive):
     assert all(h == pytest.approx(CAMERA_HEIGHT, rel=0.05) for h in heights), heights  # (the render bounces a bit)
     # in a map 7x larger (map units of a seventh of a metre) the scale is found
     maps = [_ba_grid(drive, i, scale=7.0) for i in range(len(drive))]
-    scale, used = metric_scale([m for m, _ in maps], maps[0][1], CAMERA_HEIGHT)
-    assert used == len(drive) and scale == pytest.approx(1 / 7.0, rel=0.05)
+    found = metric_scale([m for m, _ in maps], maps[0][1], CAMERA_HEIGHT)
+    scale, used = found["metres_per_map_unit"], found["keyframes"]
+    assert used == len(drive) and found["refined_keyframes"] == 0 and scale == pytest.approx(1 / 7.0, rel=0.05)
     assert camera_height(np.zeros((5, 3)), rng) is None  # too few points: no plane
+
+
+def test_the_images_correct_a_road_placed_too_far(drive):
+    """The map's flaw (the near road too far, here the whole road at 0.85 of its inverse depth, in a
+    map 7x larger than metres): the depth planes alone give a scale 15% short; warping each frame's
+    road into the previous image recovers the true one."""
+    src = SyntheticSource("urban", frames=MIN_REFINED + 2, seed=4, size=(192, 640))
+    views = []
+    for i in range(len(src)):
+        inv, K_ba = _ba_grid(src, i, scale=7.0, size=(192, 640))
+        inv[int(round(inv.shape[0] * 0.6)):] *= 0.85
+        G = np.linalg.inv(src.gt_poses[i])
+        G[:3, 3] *= 7.0  # (map units of a seventh of a metre)
+        views.append(RoadView(inv, cv2.cvtColor(src[i].image, cv2.COLOR_RGB2GRAY), G))
+    from_depth = metric_scale([v.inv_depth for v in views], K_ba, CAMERA_HEIGHT)["metres_per_map_unit"]
+    assert from_depth * 7.0 < 0.9  # the flaw is there
+    found = metric_scale(views, K_ba, CAMERA_HEIGHT, K=src[0].K)
+    assert found["refined_keyframes"] >= MIN_REFINED
+    assert found["metres_per_map_unit"] * 7.0 == pytest.approx(1.0, abs=0.03)
+    # poses of another map session are not paired: too few pairs left, the depth planes' scale
+    split = [RoadView(v.inv_depth, v.image, v.G, session=n % 2) for n, v in enumerate(views)]
+    assert metric_scale(split, K_ba, CAMERA_HEIGHT, K=src[0].K)["refined_keyframes"] == 0
 
 
 def test_to_metres_scales_positions_and_depths_by_the_scale_found(drive):
@@ -62,10 +86,11 @@ def test_run_with_the_camera_height_writes_metres(tmp_path, capsys):
     from sginit_ros.data.kitti_writer import write_synthetic_kitti
 
     root = tmp_path / "drive"
-    write_synthetic_kitti(root, dict(preset="urban", frames=36, seed=4, size=(192, 640)), workers=2)
-    assert main(["run", "--input", str(root), "--no-global-ba", "--out", str(tmp_path / "metres"),
+    write_synthetic_kitti(root, dict(preset="urban", frames=50, seed=4, size=(192, 640)), workers=2)
+    assert main(["run", "--input", str(root), "--out", str(tmp_path / "metres"),
                  "--camera-height", str(CAMERA_HEIGHT)]) == 0
     metric = json.loads(capsys.readouterr().out)
-    assert metric["metric_scale"]["keyframes"] > 0 and metric["metric_scale"]["metres_per_map_unit"] > 0
+    # the final global BA's keyframes keep their images: the road planes are refined photometrically
+    assert metric["metric_scale"]["refined_keyframes"] >= MIN_REFINED
     # in metres: the Sim(3) alignment to the metric ground truth needs (about) no scale
-    assert abs(metric["metrics"]["sim3_scale"] - 1) < 0.15, metric
+    assert abs(metric["metrics"]["sim3_scale"] - 1) < 0.05, metric

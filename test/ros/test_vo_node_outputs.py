@@ -190,17 +190,23 @@ def test_replay_of_a_corrupt_bag_is_one_clear_error(venv_bin, tmp_path):
     assert "vo_node: error:" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_with_the_final_global_ba_the_node_writes_the_refined_trajectory(venv_bin, drive_bag, tmp_path):
+def test_with_the_final_global_ba_the_node_writes_the_refined_trajectory(venv_bin, drive_bag, tmp_path, capsys):
     """frontend.final_global_ba: the trajectory vo_node writes at shutdown is refined as `sginit run
-    --global-ba` refines it (keeping only what the global BA can reach)."""
+    --global-ba` refines it (keeping only what the global BA can reach), and scale.camera_height_m
+    reaches the road-plane scale as `sginit run --camera-height` does (this small drive shows no
+    plane: test_refined_trajectory_in_metres checks the scale itself)."""
     from sginit_ros.cli import main
 
+    capsys.readouterr()
     assert main(["run", "--input", str(drive_bag), "--out", str(tmp_path / "run"), "--size", "96x320",
-                 "--global-ba", "full"]) == 0
+                 "--global-ba", "full", "--camera-height", "1.65"]) == 0
+    assert "metric_scale" in json.loads(capsys.readouterr().out)
     proc = subprocess.run([str(venv_bin / "vo_node"), "--ros-args", *SIZE_PARAMS, "-p", f"replay_bag:={drive_bag}",
-                           "-p", "frontend.final_global_ba:=true", "-p", f"output.trajectory_dir:={tmp_path / 'traj'}"],
+                           "-p", "frontend.final_global_ba:=true", "-p", f"output.trajectory_dir:={tmp_path / 'traj'}",
+                           "-p", "scale.camera_height_m:=1.65"],
                           capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "metric scale" in proc.stderr + proc.stdout
     ours = np.loadtxt(tmp_path / "traj" / "latest" / "trajectory_tum.txt")
     refined = np.loadtxt(tmp_path / "run" / "trajectory_tum.txt")
     assert np.allclose(ours, refined, atol=1e-9)
