@@ -102,29 +102,32 @@ class DisFlowOperator:
         is in the graph too; fills targets and weights in place."""
         index = {key: e for e, key in enumerate(edges)}
         done = set()
-        jobs = []  # (e, back, i, j, init_f, init_b, prewarp)
+        jobs = []  # (e, back, i, j, start() -> (init_f, init_b), prewarp)
         for e in todo:
             if e in done:
                 continue
             i, j = edges[e]
             back = index.get((j, i))
             size = images[i].shape[:2]
-            init_f = upsample_flow(induced[e], self.s, size)
-            init_b = upsample_flow(induced[back] if back is not None else -induced[e], self.s, size)
             seen = (i, j) in self._cache or not cache
             guess = hint(i, j) if hint is not None and not seen else None
             if guess is not None:
                 # a first look at this edge: the estimate may be far off, the chained
                 # motion-filter flow is not (DIS from a poor start fails at large motion)
-                init_f, init_b = guess, invert_flow(guess)
+                start = (lambda g=guess: (g, invert_flow(g)))
+            else:
+                # (upsampled when the job runs: a global BA's hundreds of full-resolution
+                # starts, held at once, would take hundreds of MB)
+                start = (lambda f=induced[e], b=(induced[back] if back is not None else -induced[e]), size=size:
+                         (upsample_flow(f, self.s, size), upsample_flow(b, self.s, size)))
             # A first look runs plain DIS from its start (warping by a start not yet checked
             # does worse); later looks, from the BA's own estimate, measure the residual against
             # the warped image
-            jobs.append((e, back, i, j, init_f, init_b, self.p.prewarp and seen))
+            jobs.append((e, back, i, j, start, self.p.prewarp and seen))
             done.add(e)
             if back is not None:
                 done.add(back)
-        for (e, back, i, j, _, _, _), ((t_f, w_f), (t_b, w_b)) in zip(jobs, self._pairs(images, jobs)):
+        for (e, back, i, j, _, _), ((t_f, w_f), (t_b, w_b)) in zip(jobs, self._pairs(images, jobs)):
             targets[e], weights[e] = t_f, w_f
             if cache:
                 self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
@@ -138,9 +141,10 @@ class DisFlowOperator:
         directions (the same numbers as one thread: each call is independent of the others)."""
         self.flow_calls += 2 * len(jobs)
         if self._pool is None:
-            return [self._pair(images[i], images[j], f, b, pw) for _, _, i, j, f, b, pw in jobs]
+            return [self._pair(images[i], images[j], *start(), pw) for _, _, i, j, start, pw in jobs]
         if len(jobs) == 1:
-            _, _, i, j, init_f, init_b, prewarp = jobs[0]
+            _, _, i, j, start, prewarp = jobs[0]
+            init_f, init_b = start()
             a, b = images[i], images[j]
             fwd = self._pool.submit(self._flow, a, b, init_f, prewarp)
             bwd = self._pool.submit(self._flow, b, a, init_b, prewarp)
@@ -148,7 +152,7 @@ class DisFlowOperator:
             red_f = self._pool.submit(self._reduce, a, b, f, r)
             red_b = self._pool.submit(self._reduce, b, a, r, f)
             return [(red_f.result(), red_b.result())]
-        return list(self._pool.map(lambda job: self._pair(images[job[2]], images[job[3]], *job[4:]), jobs))
+        return list(self._pool.map(lambda job: self._pair(images[job[2]], images[job[3]], *job[4](), job[5]), jobs))
 
     def _settled(self, edges) -> list[bool]:
         """Per edge: both ends older than the newest recompute_window keyframes of the graph."""

@@ -79,12 +79,15 @@ class Priors:
         self.depth_net, self.pose_net = (
             copy.deepcopy(net).to(self.device, net_dtype, memory_format=self.memory_format).eval()
             for net in (checkpoint.depth_net, checkpoint.pose_net))
+        self.pose_format = self.pose_net.pose_format
         if runtime == "onnxruntime":
             self.runner = OnnxRuntimeRunner(self.depth_net, self.pose_net, self.size)
         elif runtime == "openvino":
             self.runner = OpenVinoRunner(self.depth_net, self.pose_net, self.size, bf16=self.dtype == torch.bfloat16)
         else:
             self.runner = TorchRunner(self.depth_net, self.pose_net, self.dtype, self.memory_format)
+        if runtime != "torch":  # the runtime holds its own copy of the weights: these would only take ~100 MB
+            self.depth_net = self.pose_net = None
 
     @classmethod
     def from_file(cls, path: str | Path, device: str = "cpu", precision: str = "fp32",
@@ -125,7 +128,7 @@ class Priors:
     def relative_pose(self, img_a, img_b) -> torch.Tensor:
         """B×4×4 T_a_b: the pose of frame b in frame a's camera coordinates."""
         vec = self.runner.pose_vector(self.prepare(img_a), self.prepare(img_b))
-        T_b_a = vector_to_transform(vec.double(), self.pose_net.pose_format)
+        T_b_a = vector_to_transform(vec.double(), self.pose_format)
         return torch.linalg.inv(T_b_a)
 
     def chain(self, images) -> np.ndarray:

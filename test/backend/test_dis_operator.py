@@ -138,3 +138,23 @@ def test_remeasure_keeps_a_cached_look_only_when_it_started_near_the_estimate(im
     fresh, _ = op.remeasure(images, EDGES, now)  # reuse_px 0: every edge afresh
     assert op.flow_calls == calls + 2 + len(EDGES)
     assert np.array_equal(fresh[2:4], reused[2:4]) and not np.array_equal(fresh[:2], reused[:2])
+
+
+def test_remeasure_holds_one_jobs_full_resolution_starts_at_a_time(images):
+    """A global BA remeasures hundreds of edges: their full-resolution starts are made when each job
+    runs, not all before the first (which took 720 MB on a 185-keyframe graph at 192x640)."""
+    import tracemalloc
+
+    many = {k: images[k % 4] for k in range(81)}
+    edges = [e for k in range(80) for e in ((k, k + 1), (k + 1, k))]
+    induced = np.full((len(edges), 12, 40, 2), 0.5, np.float32)
+    op = DisFlowOperator(8, DisParams(threads=1))
+    op.remeasure(many, edges[:2], induced[:2])  # (DIS objects and the like made once)
+    tracemalloc.start()
+    try:
+        op.remeasure(many, edges, induced)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    all_starts = len(edges) * images[0].size * 2 * 4  # every edge's float32 start flow at once
+    assert peak < all_starts / 4, (peak, all_starts)

@@ -239,7 +239,7 @@ def test_openvino_gives_the_checkpoints_outputs_in_fp32_and_near_them_in_bf16(ch
     for precision, depth_tol, pose_tol in (("fp32", 1e-4, 1e-5), ("bf16", 0.05, 0.05)):
         ov_priors = Priors(checkpoint, precision=precision, runtime="openvino")
         assert ov_priors.runtime == "openvino"
-        assert all(p.dtype == torch.float32 for p in ov_priors.depth_net.parameters())  # (exported in fp32)
+        assert ov_priors.depth_net is None and ov_priors.pose_net is None  # (the runtime holds the weights)
         for images in (frames[:1], frames):
             a, b = torch_priors.inv_depth(images), ov_priors.inv_depth(images)
             assert a.shape == b.shape and b.dtype == torch.float32
