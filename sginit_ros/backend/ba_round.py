@@ -17,6 +17,7 @@ def ba_round(G: torch.Tensor, disp: torch.Tensor, K_ba: torch.Tensor, ii: torch.
     induced = induced_flow_of_edges(G, disp, K_ba, ii, jj)
     targets, weights = measure(induced)
     tw = torch.from_numpy(weights).double()
-    G, disp, report = dense_ba(G, disp, K_ba, ii, jj, torch.from_numpy(targets).double(), tw, fixed, params,
+    # (targets as they are: dense_ba takes its own float64 copy, and a global BA's are tens of MB)
+    G, disp, report = dense_ba(G, disp, K_ba, ii, jj, torch.from_numpy(targets), tw, fixed, params,
                                prior, scale_prior)
     return G, disp, tw, report

@@ -169,8 +169,10 @@ def _problem(G: np.ndarray, D: np.ndarray, h: int, w: int, intrinsics, ii, jj, t
     N, n = D.shape
     ii_n, jj_n = _index(ii), _index(jj)
     E = len(ii_n)
-    T = _np(targets).reshape(E, n, 2).copy()
-    W = np.clip(np.nan_to_num(_np(weights).reshape(E, n, 2), nan=0.0, posinf=0.0), 0, None)
+    T = np.array(targets.detach().cpu().numpy() if isinstance(targets, torch.Tensor) else targets,
+                 dtype=np.float64).reshape(E, n, 2)  # (one copy, whatever the caller's dtype)
+    W = np.nan_to_num(_np(weights).reshape(E, n, 2), nan=0.0, posinf=0.0)  # (a copy: clipped in place)
+    np.clip(W, 0, None, out=W)
     bad = ~np.isfinite(T)
     if bad.any():  # a broken target gets no say instead of poisoning the whole system
         W[bad] = 0.0
