@@ -57,20 +57,27 @@ def run_vo(source, cfg: SginitConfig, progress=None, vo=None, log=None, view=Non
 
 def to_metres(vo, traj, depths: dict, height_m: float, skip: int = 0, log=None) -> dict:
     """Trajectory and keyframe depths (in place) in metres by the camera's height above the road
-    (frontend/metric_scale.py), measured on the keyframes after the first `skip` (the warm-up's,
-    whose depth the flat start still shapes), each refined photometrically where it still holds
-    its image (the final global BA's keyframes do); the scale found, or None where no keyframe
-    showed a road."""
+    (frontend/metric_scale.py), measured on the keyframes after each session's first `skip` (the
+    warm-up's, whose depth the flat start still shapes), each refined photometrically where it
+    still holds its image (the final global BA's keyframes do, and the window's); the scale found,
+    or None where no keyframe showed a road."""
     from sginit_ros.frontend.metric_scale import RoadView, metric_scale
 
     K_ba = getattr(vo, "K_ba", None)
-    by_frame = {kf.frame_index: kf for kf in getattr(vo, "keyframes", {}).values()}
-    views = []
+    keyframes = sorted(getattr(vo, "keyframes", {}).values(), key=lambda kf: kf.id)
+    by_frame = {kf.frame_index: kf for kf in keyframes}
+    sessions: dict[int, list[int]] = {}
+    for kf in keyframes:
+        sessions.setdefault(kf.session, []).append(kf.id)
+    warmup = {kid for ids in sessions.values() for kid in ids[:skip]}
+    views, measured = [], []
     for k in sorted(depths):
         kf = by_frame.get(k)
         image = None if kf is None else kf.image
         views.append(RoadView(depths[k], image, None if image is None else kf.G.numpy(), 0 if kf is None else kf.session))
-    views = views[skip:] if len(views) > skip else views
+        measured.append(kf.id not in warmup if kf is not None else len(views) > skip)  # (no keyframes: by position)
+    if any(measured):
+        views = [v for v, m in zip(views, measured) if m]
     found = metric_scale(views, K_ba.numpy(), height_m, K=getattr(vo, "K_full", None)) \
         if K_ba is not None and views else {"metres_per_map_unit": None}
     scale = found["metres_per_map_unit"]

@@ -29,16 +29,18 @@ def test_node_resolves_the_motion_filter_and_flow_threads(flat, preset, threads)
 
 
 @pytest.mark.slow
-def test_refined_trajectory_in_metres():
-    """scale.camera_height_m: the trajectory the node writes is in metres (its engine keeps no retired
-    depth; the final global BA's keyframes keep theirs, and their images for the refined road planes)."""
+@pytest.mark.parametrize("global_ba", [True, False], ids=["global BA", "window only"])
+def test_refined_trajectory_in_metres(global_ba):
+    """scale.camera_height_m: the trajectory the node writes is in metres. Its engine keeps no retired
+    depth: the final global BA's keyframes keep theirs (and their images, for the refined road
+    planes), or else the window's, none of them the warm-up's."""
     from sginit_ros.data.synth.trajectory import CAMERA_HEIGHT
     from sginit_ros.data.synthetic import SyntheticSource
     from sginit_ros.eval.trajectory_metrics import trajectory_errors
     from sginit_ros.ros.vo_node import refined_trajectory
 
     src = SyntheticSource("urban", frames=50, seed=4, size=(192, 640))
-    cfg = from_flat({"frontend.final_global_ba": True}, base=SginitConfig())
+    cfg = from_flat({"frontend.final_global_ba": global_ba}, base=SginitConfig())
     said = []
     runs = []
     for height in (0.0, CAMERA_HEIGHT):
@@ -48,4 +50,4 @@ def test_refined_trajectory_in_metres():
         runs.append(trajectory_errors(src.gt_poses, refined_trajectory(vo, height, 8, said.append).T_world_cam))
     assert abs(runs[0]["sim3_scale"] - 1) > 0.5  # map units
     assert abs(runs[1]["sim3_scale"] - 1) < 0.05, said  # metres
-    assert any("refined from their images" in m for m in said)
+    assert any("refined from their images" in m and "(0 refined" not in m for m in said), said
