@@ -83,7 +83,8 @@ def to_metres(vo, traj, depths: dict, height_m: float, skip: int = 0, log=None) 
     scale = found["metres_per_map_unit"]
     if scale is None:
         if log:
-            log("metric scale: no keyframe showed a road plane; the trajectory stays in map units")
+            why = "no keyframe showed a road plane" if depths else "this mode keeps no keyframe depth"
+            log(f"metric scale: {why}; the trajectory stays in map units")
         return {"metres_per_map_unit": None, "keyframes": 0, "refined_keyframes": 0, "camera_height_m": height_m}
     traj.T_world_cam[:, :3, 3] *= scale
     for k in depths:

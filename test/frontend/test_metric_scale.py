@@ -80,6 +80,24 @@ def test_to_metres_scales_positions_and_depths_by_the_scale_found(drive):
     assert all(np.allclose(maps[k], before[k] / s) for k in maps)
 
 
+def test_to_metres_says_why_it_left_the_map_units():
+    from types import SimpleNamespace
+
+    import torch
+
+    from sginit_ros.frontend.types import Trajectory
+    from sginit_ros.pipeline import to_metres
+
+    traj = Trajectory(np.arange(2), np.tile(np.eye(4), (2, 1, 1)), np.ones(2, bool), np.arange(2))
+    vo = SimpleNamespace(K_ba=torch.tensor([40.0, 40.0, 20.0, 6.0]))
+    said = []
+    flat = {0: np.full((12, 40), 0.1, np.float32)}  # a wall, no road
+    for depths, why in (({}, "keeps no keyframe depth"), (flat, "no keyframe showed a road plane")):
+        assert to_metres(vo, traj, depths, CAMERA_HEIGHT, log=said.append)["metres_per_map_unit"] is None
+        assert why in said[-1]
+    assert np.array_equal(traj.T_world_cam, np.tile(np.eye(4), (2, 1, 1)))
+
+
 @pytest.mark.slow
 def test_run_with_the_camera_height_writes_metres(tmp_path, capsys):
     from sginit_ros.cli import main
