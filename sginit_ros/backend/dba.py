@@ -109,10 +109,10 @@ def helper_thread() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(1, thread_name_prefix="ba")
 
 
-def _np(t) -> np.ndarray:
-    """A float64 C-contiguous numpy copy-or-view of a tensor or array."""
+def _np(t, copy: bool = False) -> np.ndarray:
+    """A float64 C-contiguous numpy copy-or-view of a tensor or array (always a copy with copy=True)."""
     a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
-    return np.ascontiguousarray(a, dtype=np.float64)
+    return np.array(a, dtype=np.float64, order="C") if copy else np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _index(t) -> np.ndarray:
@@ -169,8 +169,7 @@ def _problem(G: np.ndarray, D: np.ndarray, h: int, w: int, intrinsics, ii, jj, t
     N, n = D.shape
     ii_n, jj_n = _index(ii), _index(jj)
     E = len(ii_n)
-    T = np.array(targets.detach().cpu().numpy() if isinstance(targets, torch.Tensor) else targets,
-                 dtype=np.float64).reshape(E, n, 2)  # (one copy, whatever the caller's dtype)
+    T = _np(targets, copy=True).reshape(E, n, 2)  # (one copy, whatever the caller's dtype)
     W = np.nan_to_num(_np(weights).reshape(E, n, 2), nan=0.0, posinf=0.0)  # (a copy: clipped in place)
     np.clip(W, 0, None, out=W)
     bad = ~np.isfinite(T)

@@ -115,7 +115,8 @@ def refined_height(image: np.ndarray, G: np.ndarray, earlier_image: np.ndarray, 
     if textured.sum() < MIN_PIXELS:
         return None
     keep = slice(None, None, -(-int(textured.sum()) // MAX_PIXELS))
-    rays = np.stack([u[textured][keep], v[textured][keep], np.ones(len(u[textured][keep]))], -1) @ np.linalg.inv(K).T
+    us, vs = u[textured][keep], v[textured][keep]
+    rays = np.stack([us, vs, np.ones(len(us))], -1) @ np.linalg.inv(K).T
     reference = grey[r0:h, c0:c1][textured][keep]
     T = earlier_G @ np.linalg.inv(G)  # this camera -> the earlier one
     KR, Kt = K @ T[:3, :3], K @ T[:3, 3]
