@@ -142,7 +142,8 @@ def test_remeasure_keeps_a_cached_look_only_when_it_started_near_the_estimate(im
 
 def test_remeasure_holds_one_jobs_full_resolution_starts_at_a_time(images):
     """A global BA remeasures hundreds of edges: their full-resolution starts are made when each job
-    runs, not all before the first (which took 720 MB on a 185-keyframe graph at 192x640)."""
+    runs, not all before the first (which held about 200 MB at once in a 185-keyframe global BA at
+    192x640: its tracemalloc peak fell from 426 to 231 MB)."""
     import tracemalloc
 
     many = {k: images[k % 4] for k in range(81)}
