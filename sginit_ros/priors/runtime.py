@@ -141,6 +141,9 @@ class OnnxRuntimeRunner:
         options.intra_op_num_threads = threads or torch.get_num_threads()  # (torch's: the engine's setting)
         options.inter_op_num_threads = 1
         options.log_severity_level = 3  # errors only: ORT's notes would reach stderr outside the logger
+        # ORT's idle workers spin by default: between calls they would hold the core that the
+        # update operator's DIS threads and the BA need (on 2 cores, 2 threads ran no faster than 1)
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.depth, self.pose = (ort.InferenceSession(g, options, providers=["CPUExecutionProvider"]) for g in graphs)
 
     def depth_sigmoid(self, x: torch.Tensor) -> torch.Tensor:

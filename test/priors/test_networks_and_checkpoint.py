@@ -175,6 +175,31 @@ def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
         Priors(checkpoint, runtime="tensorrt")
 
 
+@pytest.mark.parametrize("runtime", ["onnxruntime", "openvino"])
+def test_the_runtimes_threads_sleep_between_calls(checkpoint, runtime):
+    """Between two network calls the engine runs DIS and the BA on the same cores: the runtime's
+    idle workers must not spin on them (ONNX Runtime's did by default: 2 threads ran sginit no
+    faster than 1 on a 2-core AVX2 CPU). The CPU this process uses while it only sleeps is measured."""
+    import time
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # (the runner takes torch's thread count)
+    try:
+        priors = Priors(checkpoint, precision="fp32", runtime=runtime)
+    finally:
+        torch.set_num_threads(threads)
+    frames = torch.rand(2, 3, *SIZE)
+    priors.relative_pose(frames[:1], frames[1:])
+    idle_cpu = idle_wall = 0.0
+    for _ in range(10):
+        priors.relative_pose(frames[:1], frames[1:])
+        cpu, wall = time.process_time(), time.perf_counter()
+        time.sleep(0.02)
+        idle_cpu += time.process_time() - cpu
+        idle_wall += time.perf_counter() - wall
+    assert idle_cpu / idle_wall < 0.3  # (cores busy while idle: 0.004 / 0.05; ONNX Runtime spinning, 0.99)
+
+
 def test_exported_graphs_are_cached_by_the_networks_weights_and_settings(checkpoint, tmp_path, monkeypatch):
     """A second load of the same networks reads the export from the cache (the same outputs), also in
     another process; other weights or another pose gain get their own entry; an unusable cache only
