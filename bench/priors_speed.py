@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Per-call time of the priors networks (DepthNet inverse depth, PoseNet relative pose) in fp32
 and bf16, each in the channels-last layout Priors uses and in the plain (contiguous) one, in
-fp32 on ONNX Runtime and OpenVINO, and in bf16 on OpenVINO where the CPU has it natively, as JSON:
+fp32 and int8 on ONNX Runtime, fp32 on OpenVINO, and bf16 on OpenVINO where the CPU has it natively, as JSON:
 medians over --calls calls after warm-up, the variants alternated --rounds times in one process,
 so the ratios compare like with like. Also how far each one's outputs are from torch fp32's. Goal: >= 10 frames/s for the whole
 SG-Init pipeline, of which the networks take about a fifth on 2 cores."""
@@ -45,6 +45,7 @@ def main() -> None:
     nets = {p: Priors(ckpt, precision=p) for p in ("fp32", "bf16")}
     nets.update({f"{p}_plain": Priors(ckpt, precision=p, channels_last=False) for p in ("fp32", "bf16")})
     nets["onnxruntime"] = Priors(ckpt, precision="fp32", runtime="onnxruntime")
+    nets["onnxruntime_int8"] = Priors(ckpt, precision="int8", runtime="onnxruntime")
     nets["openvino"] = Priors(ckpt, precision="fp32", runtime="openvino")
     if cpu_has_native_bf16():  # (OpenVINO runs a bf16 request in fp32 where the CPU lacks it)
         nets["openvino_bf16"] = Priors(ckpt, precision="bf16", runtime="openvino")
@@ -67,11 +68,12 @@ def main() -> None:
         a, b = (nets[q].inv_depth(x[q][0]) for q in (p, f"{p}_plain"))
         result[f"{p}_plain_inv_depth_max_rel_diff"] = float(f"{float(((a - b).abs() / a).max()):.2e}")
     # against torch fp32 channels-last
-    for rt in [r for r in ("onnxruntime", "openvino", "openvino_bf16") if r in nets]:
+    for rt in [r for r in ("onnxruntime", "onnxruntime_int8", "openvino", "openvino_bf16") if r in nets]:
         for n in ("depth", "pose"):
             result[f"{rt}_{n}_speedup_over_torch_fp32"] = round(result[f"fp32_{n}_ms"] / result[f"{rt}_{n}_ms"], 2)
         a, b = (nets[q].inv_depth(x[q][0]) for q in ("fp32", rt))
         result[f"{rt}_inv_depth_max_rel_diff"] = float(f"{float(((a - b).abs() / a).max()):.2e}")
+        result[f"{rt}_inv_depth_median_rel_diff"] = float(f"{float(((a - b).abs() / a).median()):.2e}")
     a, b = (nets[p].inv_depth(x[p][0]) for p in ("fp32", "bf16"))
     result["bf16_inv_depth_median_rel_diff"] = round(float(((a - b).abs() / a).median()), 4)
     ta, tb = (nets[p].relative_pose(x[p][0], x[p][1])[0, :3, 3] for p in ("fp32", "bf16"))

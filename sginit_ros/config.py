@@ -114,7 +114,7 @@ class FrontendConfig:
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
 MAPPING_SCHEDULES = ("auto", "pipelined", "inline")
-PRIORS_PRECISIONS = ("auto", "fp32", "bf16")  # the priors networks' arithmetic (sginit_ros.priors.api)
+PRIORS_PRECISIONS = ("auto", "fp32", "bf16", "int8")  # the priors networks' arithmetic (sginit_ros.priors.api)
 PRIORS_RUNTIMES = ("auto", "torch", "onnxruntime", "openvino")  # where they run (sginit_ros.priors.runtime)
 
 # `sginit run --global-ba PROFILE`: the frontend settings it stands for (none: the window's result; full: the
@@ -132,9 +132,9 @@ DEFAULT_GLOBAL_BA = "fast"  # what `sginit run` and the demo finish with unless 
 class InitConfig:
     mode: str = "default"  # one of sginit_ros.modes.MODE_NAMES
     priors_path: str = ""  # checkpoint file for the priors modes; empty: the shipped default (priors/shipped.py)
-    priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | auto = bf16 on a CPU with native bf16
-    # (AVX512-BF16 or AMX), else fp32 (emulated bf16 is slower)
-    priors_runtime: str = "auto"  # torch | onnxruntime | openvino | auto = on a CPU onnxruntime for fp32,
+    priors_precision: str = "auto"  # the networks' arithmetic: fp32 | bf16 | int8 (ONNX Runtime) | auto = bf16 on a
+    # CPU with native bf16 (AVX512-BF16 or AMX), else fp32 (emulated bf16 is slower)
+    priors_runtime: str = "auto"  # torch | onnxruntime | openvino | auto = on a CPU onnxruntime for fp32 and int8,
     # openvino for bf16; torch on CUDA
 
 

@@ -31,7 +31,7 @@ def resolve_precision(name: str, device: torch.device) -> torch.dtype:
         raise PriorsError(f"priors precision must be one of {', '.join(PRIORS_PRECISIONS)}, got {name!r}")
     if name == "auto":
         return torch.bfloat16 if device.type == "cpu" and cpu_has_native_bf16() else torch.float32
-    return torch.bfloat16 if name == "bf16" else torch.float32
+    return torch.bfloat16 if name == "bf16" else torch.float32  # (int8: fp32 networks, quantized on export)
 
 
 def images_to_tensor(images) -> torch.Tensor:
@@ -56,13 +56,14 @@ class Priors:
     """precision: the networks' arithmetic (config.PRIORS_PRECISIONS); inputs and inverse depths
     stay float32, and the pose vector becomes its matrix in float64. channels_last: the torch
     networks' memory layout (the same numbers). runtime: where they run (priors/runtime.py):
-    torch, onnxruntime (CPU, fp32) or openvino (CPU, fp32 or bf16), the last two exported from
-    this checkpoint's networks."""
+    torch, onnxruntime (CPU, fp32 or int8) or openvino (CPU, fp32 or bf16), the last two exported
+    from this checkpoint's networks."""
 
     def __init__(self, checkpoint: PriorsCheckpoint, device: str = "cpu", precision: str = "fp32",
                  channels_last: bool = True, runtime: str = "torch"):
         self.device = resolve_device(device)
         self.dtype = resolve_precision(precision, self.device)
+        self.int8 = precision == "int8"
         self.meta = checkpoint.meta
         if runtime not in RUNTIMES:
             raise PriorsError(f"priors runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
@@ -71,6 +72,8 @@ class Priors:
                               f"{self.device.type} / {self.dtype}")
         if runtime == "openvino" and self.device.type != "cpu":
             raise PriorsError(f"the openvino priors runtime runs on the CPU; use torch for {self.device.type}")
+        if self.int8 and runtime != "onnxruntime":
+            raise PriorsError(f"int8 priors run on the onnxruntime runtime, not {runtime}")
         # Copies (Module.to converts in place: the caller's checkpoint stays as it is), by default in
         # channels-last layout: oneDNN's convolutions run faster on it (bench/priors_speed.py)
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
@@ -81,7 +84,7 @@ class Priors:
             for net in (checkpoint.depth_net, checkpoint.pose_net))
         self.pose_format = self.pose_net.pose_format
         if runtime == "onnxruntime":
-            self.runner = OnnxRuntimeRunner(self.depth_net, self.pose_net, self.size)
+            self.runner = OnnxRuntimeRunner(self.depth_net, self.pose_net, self.size, int8=self.int8)
         elif runtime == "openvino":
             self.runner = OpenVinoRunner(self.depth_net, self.pose_net, self.size, bf16=self.dtype == torch.bfloat16)
         else:

@@ -1,5 +1,5 @@
-"""Where the priors' networks run at inference: torch, ONNX Runtime (CPU, fp32) or OpenVINO (CPU,
-fp32 or bf16). The ONNX graphs are exported from the loaded checkpoint's networks when Priors is
+"""Where the priors' networks run at inference: torch, ONNX Runtime (CPU, fp32 or int8) or OpenVINO
+(CPU, fp32 or bf16). The ONNX graphs are exported from the loaded checkpoint's networks when Priors is
 built (no second weights file to keep in sync), so the outputs are the checkpoint's up to float
 rounding (bf16's rounding included).
 
@@ -23,7 +23,7 @@ from sginit_ros.priors.checkpoint import is_prior_weight
 from sginit_ros.priors.state_file import PriorsError
 
 RUNTIMES = ("torch", "onnxruntime", "openvino")
-CACHED_CHECKPOINTS = 4  # exported graphs kept in cache_dir()
+CACHED_GRAPHS = 6  # exported graph pairs kept in cache_dir() (fp32 and int8 of a checkpoint: two)
 
 
 class _FinestSigmoid(nn.Module):
@@ -96,26 +96,34 @@ def _fingerprint(nets, size) -> str:
     return h.hexdigest()[:32]
 
 
-def _graphs(depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int]) -> tuple[bytes, bytes]:
-    """The two networks as fp32 ONNX graphs (inputs x; a, b; output out; any batch size). The export
-    (about 2 s on 2 cores) is kept in cache_dir() under a key of the networks' settings and weights,
-    so a second load of the same checkpoint reads it (an unwritable cache only costs the export)."""
-    path = cache_dir() / "onnx" / f"{_fingerprint((depth_net, pose_net), size)}.npz"
+def _graphs(depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int],
+            int8: bool = False) -> tuple[bytes, bytes]:
+    """The two networks as ONNX graphs (inputs x; a, b; output out; any batch size), fp32 or
+    quantized to int8 (priors/int8.py). The export (about 2 s on 2 cores; int8 about 10 s more) is
+    kept in cache_dir() under a key of the networks' settings and weights, so a second load of the
+    same checkpoint reads it (an unwritable cache only costs the export)."""
+    key = _fingerprint((depth_net, pose_net), size)
+    path = cache_dir() / "onnx" / f"{key}{'-int8' if int8 else ''}.npz"
     try:
         with np.load(path) as cached:
             return cached["depth"].tobytes(), cached["pose"].tobytes()
     except (OSError, KeyError, ValueError):
         pass
-    x = torch.zeros(1, 3, *size)
-    with torch.no_grad():
-        graphs = (_onnx_bytes(_FinestSigmoid(depth_net).float().eval(), (x,), ["x"]),
-                  _onnx_bytes(_PoseVector(pose_net).float().eval(), (x, x), ["a", "b"]))
+    if int8:
+        from sginit_ros.priors.int8 import int8_graphs
+
+        graphs = int8_graphs(*_graphs(depth_net, pose_net, size), size)
+    else:
+        x = torch.zeros(1, 3, *size)
+        with torch.no_grad():
+            graphs = (_onnx_bytes(_FinestSigmoid(depth_net).float().eval(), (x,), ["x"]),
+                      _onnx_bytes(_PoseVector(pose_net).float().eval(), (x, x), ["a", "b"]))
     try:  # (written whole and renamed: a reader never sees half a file)
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
             np.savez(f, depth=np.frombuffer(graphs[0], np.uint8), pose=np.frombuffer(graphs[1], np.uint8))
         os.replace(f.name, path)
-        for old in sorted(path.parent.glob("*.npz"), key=lambda p: p.stat().st_mtime)[:-CACHED_CHECKPOINTS]:
+        for old in sorted(path.parent.glob("*.npz"), key=lambda p: p.stat().st_mtime)[:-CACHED_GRAPHS]:
             old.unlink(missing_ok=True)  # (about 100 MB each: only the newest few are kept)
     except OSError:
         pass
@@ -127,16 +135,18 @@ def _numpy_in(x: torch.Tensor) -> np.ndarray:
 
 
 class OnnxRuntimeRunner:
-    """fp32 networks on ONNX Runtime's CPU kernels (faster than torch's on CPUs without native bf16)."""
+    """fp32 or int8 networks on ONNX Runtime's CPU kernels (faster than torch's on CPUs without
+    native bf16)."""
 
     name = "onnxruntime"
 
-    def __init__(self, depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int], threads: int = 0):
+    def __init__(self, depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int], threads: int = 0,
+                 int8: bool = False):
         try:
             import onnxruntime as ort
         except ImportError as exc:  # pragma: no cover - a pinned dependency
             raise PriorsError("init.priors_runtime onnxruntime needs the onnxruntime package") from exc
-        graphs = _graphs(depth_net, pose_net, size)
+        graphs = _graphs(depth_net, pose_net, size, int8)
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads or torch.get_num_threads()  # (torch's: the engine's setting)
         options.inter_op_num_threads = 1
