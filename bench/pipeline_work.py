@@ -80,6 +80,12 @@ def main() -> None:
         torch.set_num_threads(threads)
         priors[threads] = Priors.from_file(args.priors, cfg.device, cfg.init.priors_precision,
                                            cfg.init.priors_runtime) if INIT_MODES[args.mode].needs_priors else None
+    other_priors = priors[1]
+    if other is not None and (other.init.priors_precision, other.init.priors_runtime) != (
+            cfg.init.priors_precision, cfg.init.priors_runtime) and priors[1] is not None:
+        torch.set_num_threads(1)  # (the second configuration's own networks: int8, another runtime)
+        other_priors = Priors.from_file(args.priors, other.device, other.init.priors_precision,
+                                        other.init.priors_runtime)
     src = SyntheticSource(args.preset, frames=args.frames, seed=args.seed, size=tuple(args.size))
     drive = _Frames(f"{args.preset}/{args.seed}", list(src), src.gt_poses)
     _timed_run(drive, cfg, priors[args.threads], args.threads)  # (warm-up: first calls allocate and pick kernels)
@@ -89,7 +95,7 @@ def main() -> None:
         for threads in ((1, args.threads) if r % 2 == 0 else (args.threads, 1)):
             runs[threads].append(_timed_run(drive, cfg, priors[threads], threads))
         if other is not None:
-            against.append(_timed_run(drive, other, priors[1], 1))
+            against.append(_timed_run(drive, other, other_priors, 1))
     work = statistics.median(run["wall_s"] for run in runs[1])
     out = {"preset": args.preset, "seed": args.seed, "frames": args.frames, "size": list(args.size),
            "mode": args.mode, "rounds": args.rounds,
@@ -110,6 +116,8 @@ def main() -> None:
         out["against"] = {"config": str(args.against), "work_cpu_s": round(other_work, 2),
                           "work_cpu_s_runs": [round(run["wall_s"], 2) for run in against],
                           "work_ratio_against_over_config": round(other_work / work, 3),
+                          "priors_precision": other.init.priors_precision,
+                          "priors_runtime": None if other_priors is None else other_priors.runtime,
                           "ate_sim3_pct": sorted({run["ate_sim3_pct"] for run in against})}
     out["config"] = None if args.config is None else str(args.config)
     out["machine"] = machine_summary()
