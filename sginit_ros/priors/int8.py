@@ -8,6 +8,7 @@ is wider than on rendered ones (quantized, kitti_seq_a's inverse depth was 6% of
 uses. Deterministic: the same checkpoint gives the same graphs."""
 from __future__ import annotations
 
+import hashlib
 import tempfile
 from pathlib import Path
 
@@ -20,6 +21,16 @@ CALIBRATION_DRIVES = (("urban", 500), ("turns", 500), ("fast", 500))
 CALIBRATION_FRAMES = 8  # per drive
 # nodes left in fp32, by name: ResNet's first convolution (both networks), PoseNet's and DepthNet's last
 KEEP_FLOAT = ("encoder/conv1/", "decoder/net.3/", "decoder.10/")
+
+
+def recipe_key() -> str:
+    """A key of what the int8 graphs depend on beyond the fp32 ones (the calibration, the layers kept
+    in fp32, the quantizer's settings and version): a cached copy made another way is not reused."""
+    import onnxruntime
+
+    recipe = (f"onnxruntime {onnxruntime.__version__}; QOperator u8 activations, s8 per-channel weights, "
+              f"reduce_range; {CALIBRATION_DRIVES} x {CALIBRATION_FRAMES}; fp32 {KEEP_FLOAT}")
+    return hashlib.sha256(recipe.encode()).hexdigest()[:12]
 
 
 def calibration_frames(size: tuple[int, int]) -> list[np.ndarray]:

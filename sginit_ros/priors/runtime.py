@@ -103,15 +103,17 @@ def _graphs(depth_net: nn.Module, pose_net: nn.Module, size: tuple[int, int],
     kept in cache_dir() under a key of the networks' settings and weights, so a second load of the
     same checkpoint reads it (an unwritable cache only costs the export)."""
     key = _fingerprint((depth_net, pose_net), size)
-    path = cache_dir() / "onnx" / f"{key}{'-int8' if int8 else ''}.npz"
+    if int8:
+        from sginit_ros.priors.int8 import int8_graphs, recipe_key
+
+        key += f"-int8-{recipe_key()}"
+    path = cache_dir() / "onnx" / f"{key}.npz"
     try:
         with np.load(path) as cached:
             return cached["depth"].tobytes(), cached["pose"].tobytes()
     except (OSError, KeyError, ValueError):
         pass
     if int8:
-        from sginit_ros.priors.int8 import int8_graphs
-
         graphs = int8_graphs(*_graphs(depth_net, pose_net, size), size)
     else:
         x = torch.zeros(1, 3, *size)

@@ -2,12 +2,13 @@
 import numpy as np
 import onnx
 import pytest
-import torch
 
 from sginit_ros.data.synthetic import SyntheticSource
+from sginit_ros.eval.pose_metrics import relative_pose_errors
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import load_checkpoint
-from sginit_ros.priors.int8 import KEEP_FLOAT
+from sginit_ros.priors import int8
+from sginit_ros.priors.int8 import KEEP_FLOAT, recipe_key
 from sginit_ros.priors.runtime import _graphs, cache_dir
 from sginit_ros.priors.shipped import DEFAULT_PRIORS
 from sginit_ros.priors.state_file import PriorsError
@@ -40,7 +41,7 @@ def test_int8_graphs_are_quantized_but_for_the_input_and_output_layers(shipped, 
     first (real images reach a wider input range than the rendered calibration frames) and the last."""
     monkeypatch.setenv("SGINIT_CACHE_DIR", str(cache))
     entries = sorted((p.name for p in (cache_dir() / "onnx").glob("*.npz")), key=len)
-    assert len(entries) == 2 and entries[1] == entries[0].replace(".npz", "-int8.npz")
+    assert len(entries) == 2 and entries[1] == entries[0].replace(".npz", f"-int8-{recipe_key()}.npz")
     stamp = (cache_dir() / "onnx" / entries[1]).stat().st_mtime_ns
     size = (shipped.meta.height, shipped.meta.width)
     for graph in _graphs(shipped.depth_net, shipped.pose_net, size, int8=True):
@@ -65,10 +66,21 @@ def test_int8_priors_stay_near_fp32_on_frames_they_were_not_calibrated_on(quanti
     rel = ((a - b).abs() / a).numpy()
     assert 0 < np.median(rel) < 0.02 and np.percentile(rel, 95) < 0.08
     Ta, Tb = p32.relative_pose(frames[:-1], frames[1:]), p8.relative_pose(frames[:-1], frames[1:])
-    R = Ta[:, :3, :3].transpose(1, 2) @ Tb[:, :3, :3]
-    rot_deg = torch.rad2deg(torch.arccos(((R.diagonal(dim1=1, dim2=2).sum(1) - 1) / 2).clamp(-1, 1)))
-    dir_deg = torch.rad2deg(torch.arccos(torch.nn.functional.cosine_similarity(Ta[:, :3, 3], Tb[:, :3, 3]).clamp(-1, 1)))
-    assert float(rot_deg.max()) < 0.1 and float(dir_deg.max()) < 3.0
+    errors = [relative_pose_errors(ta, tb) for ta, tb in zip(Ta.numpy(), Tb.numpy())]
+    assert None not in errors  # (the drive moves between frames)
+    assert max(e["rot_err_deg"] for e in errors) < 0.1 and max(e["dir_err_deg"] for e in errors) < 3.0
+
+
+def test_the_int8_cache_key_follows_the_recipe(monkeypatch):
+    """int8 graphs made with other layers in fp32 (or another calibration, another quantizer) are
+    another cache entry, not a stale copy."""
+    key = recipe_key()
+    assert recipe_key() == key
+    monkeypatch.setattr(int8, "KEEP_FLOAT", KEEP_FLOAT[1:])
+    assert recipe_key() != key
+    monkeypatch.setattr(int8, "KEEP_FLOAT", KEEP_FLOAT)
+    monkeypatch.setattr(int8, "CALIBRATION_FRAMES", int8.CALIBRATION_FRAMES + 1)
+    assert recipe_key() != key
 
 
 def test_int8_runs_on_onnx_runtime_only(shipped):
