@@ -80,8 +80,12 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     node.create_subscription(Odometry, "/vo_node/odometry", on_odom, 100)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     deadline = time.monotonic() + 30
-    while img_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+    while (img_pub.get_subscription_count() == 0 or info_pub.get_subscription_count() == 0) \
+            and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.1)
+    settle = time.monotonic() + 1.0  # (a match seen here may not be complete on vo_node's side yet: the
+    while time.monotonic() < settle:  # first best-effort frames were lost, and a run then differs from offline)
+        rclpy.spin_once(node, timeout_sec=0.05)
     info = CameraInfo(height=frames[0].shape[0], width=frames[0].shape[1])
     info.k = [float(v) for v in K.ravel()]
     rss = {}
@@ -132,6 +136,7 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
             "odometry_ate_sim3_pct_of_path": live_ate, **final,
             "keyframes": int(diag.get("keyframes", -1)), "mapper_backlog_max": max(backlog, default=-1),
             "tracker_resets": int(diag.get("worker_resets", -1)),
+            "mapping_wait_lifted": int(diag.get("worker_mapping_wait_lifted", -1)),  # (the node fell behind)
             "engine_errors": int(diag.get("worker_engine_errors", -1)), "vo_node_exit": vo.returncode}
 
 
