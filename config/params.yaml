@@ -57,7 +57,7 @@ vo_node:
       mapping_schedule: auto    # pipelined (keyframe k optimised beside the tracker, applied when k+1 is made) | inline | auto: inline
       defer_depth_prior: true  # background mapping: a new keyframe's DepthNet runs on the mapper thread
       max_pending_keyframes: 1  # background mapping: up to this many waiting keyframes are mapped one per round
-      max_mapping_lag: -1  # background mapping: track() waits while more keyframes are with the mapper (-1: never)
+      max_mapping_lag: 0  # background mapping: track() waits while more keyframes are with the mapper (-1: never)
       min_valid_fraction: 0.02  # tracking is lost below this share of confident pixels
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)

@@ -93,7 +93,7 @@ class FrontendConfig:
     max_pending_keyframes: int = 1  # background mapping: up to this many keyframes waiting are optimised one per
     # window round, as in line; more, all in one round (the mapper catches up). 1: always all at once (more
     # accurate one by one when replayed with a fixed lag, not yet shown live: docs/RESULTS.md)
-    max_mapping_lag: int = -1  # background mapping: track() waits while more keyframes wait for the mapper; -1 never
+    max_mapping_lag: int = 0  # background mapping: track() waits while more keyframes wait for the mapper; -1 never
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)

@@ -63,9 +63,16 @@ def resolve_frontend(fe, mode: str, runtime: str = BATCH):
     if fe.scale_anchor_gain < 0:
         changes["scale_anchor_gain"] = m.scale_anchor_gain
     if fe.flow_threads == 0:
-        # vo_node: the tracking thread must not wait behind the mapper's flow threads
-        changes["flow_threads"] = 2 if runtime == BATCH else 1
+        # vo_node: the tracking thread must not wait behind the mapper's flow threads, unless it
+        # waits for the mapper anyway
+        changes["flow_threads"] = 2 if runtime == BATCH or tracker_waits(fe) else 1
     return dataclasses.replace(fe, **changes) if changes else fe
+
+
+def tracker_waits(fe) -> bool:
+    """Live: whether the tracker waits for the mapper to finish each keyframe before the next
+    frame (frontend.max_mapping_lag 0), so that the two never run at once: both may use both cores."""
+    return fe.max_mapping_lag == 0
 
 
 def resolve_auto(cfg, runtime: str = BATCH):
@@ -87,7 +94,7 @@ def resolve_auto(cfg, runtime: str = BATCH):
         init = dataclasses.replace(init, priors_runtime=cpu_runtime if cfg.device == "cpu" else "torch")
     return dataclasses.replace(
         cfg, frontend=resolve_frontend(cfg.frontend, cfg.init.mode, runtime), init=init,
-        engine_threads=cfg.engine_threads or (0 if runtime == BATCH else 1))
+        engine_threads=cfg.engine_threads or (0 if runtime == BATCH or tracker_waits(cfg.frontend) else 1))
 
 
 def engine_summary(cfg) -> dict:

@@ -20,28 +20,34 @@ def keep_threads():
 def test_engine_threads_auto_and_explicit(keep_threads):
     set_engine_threads(resolve_auto(from_flat({}), BATCH))  # batch runs: torch's default is left alone
     assert torch.get_num_threads() == keep_threads
-    set_engine_threads(resolve_auto(from_flat({}), NODE_LIVE))  # vo_node's automatic choice
+    # vo_node's automatic choice: both cores while its tracker waits for the mapper (the default),
+    # else one, the other left to the tracking thread
+    set_engine_threads(resolve_auto(from_flat({}), NODE_LIVE))
+    assert torch.get_num_threads() == keep_threads
+    set_engine_threads(resolve_auto(from_flat({"frontend.max_mapping_lag": -1}), NODE_LIVE))
     assert torch.get_num_threads() == 1
     set_engine_threads(resolve_auto(from_flat({"engine_threads": 2}), NODE_LIVE))  # the user's value wins
     assert torch.get_num_threads() == 2
 
 
+@pytest.mark.parametrize("lag", [0, -1])
 @pytest.mark.parametrize("runtime", [BATCH, NODE_LIVE, NODE_REPLAY])
 @pytest.mark.parametrize("mode", MODE_NAMES)
-def test_every_auto_value_is_resolved_once_and_explicit_values_stay(mode, runtime):
-    cfg = from_flat({"init.mode": mode})
+def test_every_auto_value_is_resolved_once_and_explicit_values_stay(mode, runtime, lag):
+    cfg = from_flat({"init.mode": mode, "frontend.max_mapping_lag": lag})
     resolved = resolve_auto(cfg, runtime)
     values = flatten(resolved)
     assert not [k for k, v in values.items() if v == "auto" or (k.endswith("scale_anchor_gain") and v < 0)]
-    assert resolved.frontend.flow_threads == (2 if runtime == BATCH else 1)
-    assert resolved.engine_threads == (0 if runtime == BATCH else 1)
+    both_cores = runtime == BATCH or lag == 0  # (vo_node: its tracker and mapper never run at once)
+    assert resolved.frontend.flow_threads == (2 if both_cores else 1)
+    assert resolved.engine_threads == (0 if both_cores else 1)
     assert resolved.init.priors_precision in ("fp32", "bf16")
     # in line everywhere (live: background mapping), with the mode's motion filter
     assert resolved.frontend.mapping_schedule == "inline"
     assert resolved.frontend.motion_filter_preset == INIT_MODES[mode].motion_filter_preset
     assert resolved.frontend.scale_anchor_gain == INIT_MODES[mode].scale_anchor_gain
     assert resolve_auto(resolved, BATCH) == resolved  # (idempotent: a resolved config stays as it is)
-    assert flatten(cfg) == flatten(from_flat({"init.mode": mode}))  # the input is not changed
+    assert flatten(cfg) == flatten(from_flat({"init.mode": mode, "frontend.max_mapping_lag": lag}))  # unchanged
     explicit = dataclasses.replace(cfg, frontend=dataclasses.replace(cfg.frontend, motion_filter_preset="fast",
                                                                      scale_anchor_gain=0.3, flow_threads=3))
     fe = resolve_auto(explicit, runtime).frontend
@@ -75,7 +81,7 @@ def test_the_engine_summary_names_resolved_values():
     """What bench JSONs report: after resolve_auto, no setting is left as "auto"."""
     from sginit_ros.modes import engine_summary
 
-    summary = engine_summary(resolve_auto(from_flat({"init.mode": "sginit"}), NODE_LIVE))
+    summary = engine_summary(resolve_auto(from_flat({"init.mode": "sginit", "frontend.max_mapping_lag": -1}), NODE_LIVE))
     assert summary["init_mode"] == "sginit" and summary["engine_threads"] == 1 and summary["flow_threads"] == 1
     assert summary["priors_runtime"] in ("onnxruntime", "openvino") and "auto" not in summary.values()
 

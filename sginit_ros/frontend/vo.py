@@ -62,6 +62,7 @@ class VisualOdometry:
         self._frames_in_flight = deque(maxlen=8)  # pipelined: (frame log row, motion check) since the keyframe
         self.mapping_runs = 0  # optimisations written back (a caller publishes the map when it grows)
         self.mapping_wait_timeouts = 0  # track() calls that gave up waiting on frontend.max_mapping_lag
+        self.mapping_wait_lifted = False  # set by a live worker that cannot keep up: track() no longer waits
         self._lock = threading.RLock()  # the map state, between track() and map_pending()
         self._map_lock = threading.Lock()  # one mapping run at a time
         self.size = (self.cfg.image_height, self.cfg.image_width)
@@ -110,7 +111,7 @@ class VisualOdometry:
     @property
     def waits_for_mapper(self) -> bool:
         """Whether track() waits for a mapper that falls behind (frontend.max_mapping_lag)."""
-        return self.background_mapping and self.cfg.max_mapping_lag >= 0
+        return self.background_mapping and self.cfg.max_mapping_lag >= 0 and not self.mapping_wait_lifted
 
     @property
     def has_pending(self) -> bool:

@@ -35,13 +35,17 @@ class WorkerOutput:
     reset_reason: str | None  # why the tracker was reset just before this frame
 
 
+DRAIN_CHECK_FRAMES, DRAIN_MIN_FRAMES = 10, 2  # a held queue must shrink by 2 frames every 10 that arrive
+
+
 class VoWorker:
     """Bounded queue in front of the engine.
 
     live=True: a full queue drops its oldest frame (counted), so the newest
     image is always the next one processed (where the tracker waits for the mapper,
     frontend.max_mapping_lag, the queue holds up to warmup_queue_size frames from a map session's
-    start until it has drained after the warm-up: tracked late, not lost); live=False (replay): submit blocks
+    start until it has drained after the warm-up: tracked late, not lost; a queue full after that
+    lifts the wait, _lift_mapping_wait); live=False (replay): submit blocks
     until there is room, so every frame is processed in order.
     background_mapping=True: new keyframes are optimised on a mapper thread
     (frames keep flowing meanwhile); on_mapped(vo) runs there after each
@@ -64,12 +68,14 @@ class VoWorker:
         self.queue_size = max(1, int(queue_size))
         self.warmup_queue_size = max(self.queue_size, int(warmup_queue_size))
         self._holding = False  # the queue bound is warmup_queue_size (a map session starts, the tracker waits)
+        self._held, self._held_len = 0, 0  # frames queued while holding after the warm-up, the queue then
         self._queue: collections.deque = collections.deque()
         self._calls: collections.deque = collections.deque()
         self._cond = threading.Condition()
         self._stopping = False
         self._busy = False
         self.stats = {"processed": 0, "dropped": 0, "resets": 0, "engine_errors": 0, "mapping_runs": 0,
+                      "mapping_wait_lifted": 0,
                       **{kind: 0 for kind in STAMP_REJECTIONS}}
         self._stamps = StampScreen(max_stamp_jump_s)
         self._refusal_warnings = RateLimitedWarnings(log_warning)
@@ -99,9 +105,22 @@ class VoWorker:
             if self.live:
                 # (held from a session's start until the queue has drained after its warm-up)
                 if not self.vo.initialized and self.vo.waits_for_mapper:
-                    self._holding = True
+                    self._holding, self._held, self._held_len = True, 0, len(self._queue)
                 elif len(self._queue) < self.queue_size:
                     self._holding = False
+                elif self._holding and self._held >= DRAIN_CHECK_FRAMES:
+                    # a hold must drain: by DRAIN_MIN_FRAMES every DRAIN_CHECK_FRAMES frames, else first
+                    # the tracker stops waiting, then, if it still does not catch up, the queue drops
+                    # as without a hold
+                    if len(self._queue) > self._held_len - DRAIN_MIN_FRAMES:
+                        if self.vo.waits_for_mapper:
+                            self._lift_mapping_wait()
+                        else:
+                            self._holding = False
+                    self._held, self._held_len = 0, len(self._queue)
+                elif not self._holding and self.vo.waits_for_mapper:
+                    self._lift_mapping_wait()
+                self._held += self._holding and self.vo.initialized
                 while len(self._queue) >= (self.warmup_queue_size if self._holding else self.queue_size):
                     self._queue.popleft()
                     self.stats["dropped"] += 1
@@ -112,6 +131,20 @@ class VoWorker:
             self._queue.append(item)
             self._cond.notify_all()
         return True
+
+    def _lift_mapping_wait(self) -> None:
+        """The queue is full after the warm-up has drained, or the warm-up's backlog does not drain
+        (DRAIN_MIN_FRAMES every DRAIN_CHECK_FRAMES frames: 20% spare capacity): tracker and mapper in
+        turn do not keep up with the camera. Rather than drop frames at every keyframe or fall
+        further behind, the tracker stops waiting for the mapper (background mapping, as with
+        frontend.max_mapping_lag -1) for the rest of this session; the queued frames stay held while
+        they drain at that rate."""
+        self.vo.mapping_wait_lifted = True
+        self._holding, self._held, self._held_len = True, 0, len(self._queue)
+        self.stats["mapping_wait_lifted"] += 1
+        self._warn(f"tracking and mapping in turn do not keep up with the camera ({len(self._queue)} frames "
+                   "queued): the tracker no longer waits for the mapper (frontend.max_mapping_lag) until the "
+                   "next reset, so live poses will differ from an offline run's")
 
     def call_soon(self, fn: Callable) -> concurrent.futures.Future:
         """Queue fn(vo) to run on the worker thread between two frames; the future gets

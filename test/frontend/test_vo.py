@@ -337,7 +337,8 @@ def test_a_tracker_that_waits_for_the_mapper_gives_the_in_line_map(urban):
         inline.track(f)
     expected = inline.finish()
     serial = VisualOdometry(replace(SMALL, max_mapping_lag=0), operator=_SlowOperator(0.01), background_mapping=True)
-    assert serial.waits_for_mapper and not VisualOdometry(SMALL, background_mapping=True).waits_for_mapper
+    assert serial.waits_for_mapper
+    assert not VisualOdometry(replace(SMALL, max_mapping_lag=-1), background_mapping=True).waits_for_mapper
     track_with_mapper_thread(serial, urban)
     traj = serial.finish()
     assert np.array_equal(traj.is_keyframe, expected.is_keyframe)

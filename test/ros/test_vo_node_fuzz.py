@@ -1,6 +1,7 @@
 """A corpus of malformed messages played at live vo_node processes over DDS (raw Image and
 CompressedImage inputs, side by side): each node stays alive, counts every refusal under its
 kind in /diagnostics, goes to WARN while refusing, and tracks the valid frames that follow."""
+import re
 import subprocess
 import time
 
@@ -194,5 +195,6 @@ def test_malformed_messages_are_refused_counted_and_valid_frames_tracked_after(r
         assert "skipping malformed image" in out and "skipping camera_info" in out
         assert "repeats the previous frame" in out and "limit input.max_stamp_jump_s" in out
         assert "[ WARN:" not in out  # OpenCV's own lines stay out of the node's output
-    assert "engine: init default, 1 torch thread(s), 1 DIS thread(s)" in outs["vo_raw"]  # the live defaults
+    # the live defaults: the tracker waits for the mapper, so both take both cores (torch: its default)
+    assert re.search(r"engine: init default, \d+ torch thread\(s\), 2 DIS thread\(s\)", outs["vo_raw"])
     assert "engine: motion filter DIS ultrafast (frontend.motion_filter_preset auto)" in outs["vo_raw"]

@@ -14,16 +14,20 @@ def _cfg(**flat):
                      base=SginitConfig())
 
 
+NO_WAIT = {"frontend.max_mapping_lag": -1}  # the tracker never waits for the mapper: the two share the cores
+
+
 @pytest.mark.parametrize("flat, preset, threads", [
-    ({}, "medium", 1),  # live (background mapping): the mode's filter, as `sginit run`
-    ({"frontend.mapping_schedule": "pipelined"}, "medium", 1),
-    ({"replay_bag": "x.mcap", "replay_rate": 1.0}, "medium", 1),  # a real-time replay is live too
-    ({"replay_bag": "x.mcap"}, "medium", 1),  # full speed: as `sginit run`, so the replay reproduces it
-    ({"frontend.motion_filter_preset": "fast", "frontend.flow_threads": 2}, "fast", 2),  # explicit values win
+    ({}, "medium", 2),  # live: the mode's filter, as `sginit run`; tracker and mapper in turn, on both cores
+    (NO_WAIT, "medium", 1),
+    ({"frontend.mapping_schedule": "pipelined", **NO_WAIT}, "medium", 1),
+    ({"replay_bag": "x.mcap", "replay_rate": 1.0, **NO_WAIT}, "medium", 1),  # a real-time replay is live too
+    ({"replay_bag": "x.mcap", **NO_WAIT}, "medium", 1),  # full speed: as `sginit run`, so it reproduces it
+    ({"frontend.motion_filter_preset": "fast", "frontend.flow_threads": 2, **NO_WAIT}, "fast", 2),  # explicit wins
 ])
 def test_node_resolves_the_motion_filter_and_flow_threads(flat, preset, threads):
     cfg = resolve_auto(_cfg(**flat), node_runtime(_cfg(**flat)))
-    assert cfg.frontend.flow_threads == threads and cfg.engine_threads == 1
+    assert cfg.frontend.flow_threads == threads and cfg.engine_threads == (0 if flat == {} else 1)
     vo = build_vo(cfg, Priors(new_checkpoint(PriorsMeta(height=64, width=192))))
     assert vo.motion.preset == preset and vo.operator.p.threads == threads
 

@@ -8,7 +8,7 @@ from sginit_ros.config import FrontendConfig
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.frontend.vo import VisualOdometry
-from sginit_ros.ros.worker import FrameItem, VoWorker
+from sginit_ros.ros.worker import DRAIN_CHECK_FRAMES, FrameItem, VoWorker
 
 SMALL = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2)
 
@@ -118,3 +118,51 @@ def test_a_live_worker_whose_tracker_waits_holds_the_warmups_frames(urban):
     assert drops(0) == (0, len(frames))
     dropped, tracked = drops(-1)
     assert dropped > 0 and dropped + tracked == len(frames)
+
+
+def test_a_live_worker_that_falls_behind_stops_waiting_for_the_mapper_instead_of_dropping(urban):
+    """The live default (frontend.max_mapping_lag 0) runs tracker and mapper in turn, for the offline
+    map; when frames queue up after the warm-up anyway, the worker lifts the wait once (warned,
+    counted) and holds the queued frames while the tracker, no longer waiting, catches up."""
+    assert SMALL.max_mapping_lag == 0
+    frames = list(urban)
+    outputs, warnings = [], []
+    worker = VoWorker(lambda: VisualOdometry(SMALL, background_mapping=True), outputs.append, warnings.append,
+                      live=True, queue_size=2, warmup_queue_size=len(frames), background_mapping=True)
+    worker.start()
+    sent = 0
+    while not worker.vo.initialized:  # (one frame at a time: the warm-up at camera pace)
+        worker.submit(FrameItem(frames[sent], "cam", time.monotonic_ns()))
+        sent += 1
+        assert worker.wait_idle(timeout=60)
+    assert worker.vo.waits_for_mapper and worker.stats["mapping_wait_lifted"] == 0
+    burst = frames[sent:sent + DRAIN_CHECK_FRAMES - 2]  # (far faster than tracking and mapping in turn,
+    for f in burst:  # and too short for the held queue's drain check)
+        worker.submit(FrameItem(f, "cam", time.monotonic_ns()))
+    assert worker.wait_idle(timeout=120)
+    worker.stop()
+    assert worker.stats["mapping_wait_lifted"] == 1 and not worker.vo.waits_for_mapper
+    assert worker.stats["dropped"] == 0 and len(outputs) == sent + len(burst)
+    assert len([w for w in warnings if "max_mapping_lag" in w]) == 1
+
+
+def test_a_hold_that_does_not_drain_lifts_the_wait_then_drops_as_before(urban):
+    """A live queue that stays full (here: a worker not yet started) first lifts the wait for the
+    mapper, then, the held queue not draining either, drops the oldest frames again: a node that
+    cannot keep up gets a bounded latency, not a growing one."""
+    frames = list(urban)
+    vo = VisualOdometry(SMALL, background_mapping=True)
+    k = 0
+    while not vo.initialized:  # (warmed up by hand: track, then map what it queued)
+        vo.track(frames[k])
+        k += 1
+        while vo.has_pending:
+            vo.map_pending()
+    warnings = []
+    worker = VoWorker(lambda: vo, lambda out: None, warnings.append, live=True, queue_size=2,
+                      warmup_queue_size=5, background_mapping=True)
+    for f in frames[k:k + 20]:
+        worker.submit(FrameItem(f, "cam", time.monotonic_ns()))
+    assert worker.stats["mapping_wait_lifted"] == 1 and not vo.waits_for_mapper and len(warnings) == 1
+    assert worker.queued == 2 and worker.stats["dropped"] == 18
+    worker.stop(drain=False)
