@@ -110,13 +110,15 @@ class VoWorker:
                     self._holding = False
                 elif self._holding and self._held >= DRAIN_CHECK_FRAMES:
                     # a hold must drain: by DRAIN_MIN_FRAMES every DRAIN_CHECK_FRAMES frames, else first
-                    # the tracker stops waiting, then, if it still does not catch up, the queue drops
-                    # as without a hold
+                    # the tracker stops waiting, then, if it still does not catch up, every other held
+                    # frame goes (gaps of one frame, not the whole backlog at once: that loses track)
                     if len(self._queue) > self._held_len - DRAIN_MIN_FRAMES:
                         if self.vo.waits_for_mapper:
                             self._lift_mapping_wait()
                         else:
-                            self._holding = False
+                            kept = list(self._queue)[1::2]
+                            self.stats["dropped"] += len(self._queue) - len(kept)
+                            self._queue = collections.deque(kept)
                     self._held, self._held_len = 0, len(self._queue)
                 elif not self._holding and self.vo.waits_for_mapper:
                     self._lift_mapping_wait()

@@ -148,8 +148,8 @@ def test_a_live_worker_that_falls_behind_stops_waiting_for_the_mapper_instead_of
 
 def test_a_hold_that_does_not_drain_lifts_the_wait_then_drops_as_before(urban):
     """A live queue that stays full (here: a worker not yet started) first lifts the wait for the
-    mapper, then, the held queue not draining either, drops the oldest frames again: a node that
-    cannot keep up gets a bounded latency, not a growing one."""
+    mapper, then, the held queue not draining either, thins it out (every other frame): a node that
+    cannot keep up gets a bounded latency, not a growing one, and short gaps, not one long one."""
     frames = list(urban)
     vo = VisualOdometry(SMALL, background_mapping=True)
     k = 0
@@ -160,9 +160,14 @@ def test_a_hold_that_does_not_drain_lifts_the_wait_then_drops_as_before(urban):
             vo.map_pending()
     warnings = []
     worker = VoWorker(lambda: vo, lambda out: None, warnings.append, live=True, queue_size=2,
-                      warmup_queue_size=5, background_mapping=True)
-    for f in frames[k:k + 20]:
+                      warmup_queue_size=30, background_mapping=True)
+    sent = frames[k:k + 2 * DRAIN_CHECK_FRAMES]
+    assert len(sent) == 2 * DRAIN_CHECK_FRAMES
+    for f in sent:
         worker.submit(FrameItem(f, "cam", time.monotonic_ns()))
     assert worker.stats["mapping_wait_lifted"] == 1 and not vo.waits_for_mapper and len(warnings) == 1
-    assert worker.queued == 2 and worker.stats["dropped"] == 18
+    queued = [item.frame.index for item in worker._queue]
+    assert worker.stats["dropped"] > 0 and worker.stats["dropped"] + len(queued) == len(sent)
+    # thinned, not cut back to the newest queue_size frames: short gaps, up to the newest frame
+    assert len(queued) > 2 and max(np.diff(queued)) <= 4 and queued[-1] == sent[-1].index
     worker.stop(drain=False)
