@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import torch
 
+from sginit_ros.allocator import release_free_memory
 from sginit_ros.backend.ba_round import ba_round
 from sginit_ros.backend.dba import BAParams, BAReport
 from sginit_ros.backend.scale import path_length, scaled_about_first
@@ -25,6 +26,9 @@ def refine_globally(graph: KeyframeGraph, operator, cfg: FrontendConfig, K_ba: t
         if log:
             log(f"final global BA: skipped, the map is not initialised ({len(ids)} keyframes)")
         return None
+    # the tracking's freed heap goes back first: the global BA's largest arrays are mapped afresh
+    # (allocator.MMAP_THRESHOLD_BYTES) and could not reuse it, so it would add to the peak
+    release_free_memory()
     pairs = band_pairs(len(ids), cfg.global_ba_edge_radius)
     edges = [(ids[n], ids[m]) for n, m in pairs]
     ii, jj = torch.tensor([n for n, _ in pairs]), torch.tensor([m for _, m in pairs])
