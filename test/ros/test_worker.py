@@ -146,7 +146,7 @@ def test_a_live_worker_that_falls_behind_stops_waiting_for_the_mapper_instead_of
     assert len([w for w in warnings if "max_mapping_lag" in w]) == 1
 
 
-def test_a_hold_that_does_not_drain_lifts_the_wait_then_drops_as_before(urban):
+def test_a_hold_that_does_not_drain_lifts_the_wait_then_thins_the_backlog(urban):
     """A live queue that stays full (here: a worker not yet started) first lifts the wait for the
     mapper, then, the held queue not draining either, thins it out (every other frame): a node that
     cannot keep up gets a bounded latency, not a growing one, and short gaps, not one long one."""
