@@ -3,6 +3,7 @@ vo_node alike: its priors (loaded once), its initializer and facade (the modes' 
 sginit_ros/modes.py), and torch's thread count."""
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 from sginit_ros.data.frame import DataError
@@ -54,5 +55,16 @@ def build_vo(cfg, priors=None, background_mapping: bool = False, keep_retired_de
         initializer = SGInit(priors, use_depth=mode.use_depth, use_pose=mode.use_pose, warmup_only=mode.warmup_only)
     else:
         initializer = DefaultInit(constant_velocity=mode.constant_velocity)
+    load_ba_kernels()
     return VisualOdometry(cfg.frontend, initializer, background_mapping=background_mapping,
                           keep_retired_depth=keep_retired_depth)
+
+
+@lru_cache(maxsize=1)
+def load_ba_kernels() -> float:
+    """The BA core's kernels loaded from numba's cache now, once per process (seconds taken): numba
+    loads each at its first call, 0.25 s in all on a 2-core CPU, which would land in the warm-up's
+    optimisation, the step that live frames already wait longest for."""
+    from sginit_ros.backend.ba_kernels import compile_all
+
+    return compile_all()
