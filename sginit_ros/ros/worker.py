@@ -44,8 +44,9 @@ class VoWorker:
     live=True: a full queue drops its oldest frame (counted), so the newest
     image is always the next one processed (where the tracker waits for the mapper,
     frontend.max_mapping_lag, the queue holds up to warmup_queue_size frames from a map session's
-    start until it has drained after the warm-up: tracked late, not lost; a queue full after that
-    lifts the wait, _lift_mapping_wait); live=False (replay): submit blocks
+    start until it has drained after the warm-up: tracked late, not lost; a queue full after that,
+    or a hold that does not drain, lifts the wait, _lift_mapping_wait, and a hold that still does
+    not drain is thinned); live=False (replay): submit blocks
     until there is room, so every frame is processed in order.
     background_mapping=True: new keyframes are optimised on a mapper thread
     (frames keep flowing meanwhile); on_mapped(vo) runs there after each
@@ -68,7 +69,8 @@ class VoWorker:
         self.queue_size = max(1, int(queue_size))
         self.warmup_queue_size = max(self.queue_size, int(warmup_queue_size))
         self._holding = False  # the queue bound is warmup_queue_size (a map session starts, the tracker waits)
-        self._held, self._held_len = 0, 0  # frames queued while holding after the warm-up, the queue then
+        self._held, self._held_len = 0, 0  # frames queued while holding since the last drain check; the
+        # queue's length at that check
         self._queue: collections.deque = collections.deque()
         self._calls: collections.deque = collections.deque()
         self._cond = threading.Condition()
@@ -103,7 +105,7 @@ class VoWorker:
             if self._stopping:
                 return False
             if self.live:
-                # (held from a session's start until the queue has drained after its warm-up)
+                # (held from a session's start, or a lift, until the queue has drained)
                 if not self.vo.initialized and self.vo.waits_for_mapper:
                     self._holding, self._held, self._held_len = True, 0, len(self._queue)
                 elif len(self._queue) < self.queue_size:
@@ -116,7 +118,8 @@ class VoWorker:
                         if self.vo.waits_for_mapper:
                             self._lift_mapping_wait()
                         else:
-                            kept = list(self._queue)[1::2]
+                            held = list(self._queue)
+                            kept = held[(len(held) + 1) % 2::2]  # (the newest held frame stays)
                             self.stats["dropped"] += len(self._queue) - len(kept)
                             self._queue = collections.deque(kept)
                     self._held, self._held_len = 0, len(self._queue)
