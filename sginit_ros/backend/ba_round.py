@@ -14,10 +14,9 @@ def ba_round(G: torch.Tensor, disp: torch.Tensor, K_ba: torch.Tensor, ii: torch.
              scale_prior=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, BAReport]:
     """measure(induced (E, h, w, 2) float32) -> (targets, weights). Returns poses, depths, the
     weights (torch) and the BA report."""
-    induced = induced_flow_of_edges(G, disp, K_ba, ii, jj)
-    targets, weights = measure(induced)
-    tw = torch.from_numpy(weights).double()
-    # (targets as they are: dense_ba takes its own float64 copy, and a global BA's are tens of MB)
-    G, disp, report = dense_ba(G, disp, K_ba, ii, jj, torch.from_numpy(targets), tw, fixed, params,
-                               prior, scale_prior)
-    return G, disp, tw, report
+    targets, weights = measure(induced_flow_of_edges(G, disp, K_ba, ii, jj))
+    # (float32 as measured: dense_ba reads them so, and a global BA's float64 copies were tens of MB
+    # beside its own arrays at its peak; the weights' float64 form is made once it is done)
+    G, disp, report = dense_ba(G, disp, K_ba, ii, jj, torch.from_numpy(targets), torch.from_numpy(weights), fixed,
+                               params, prior, scale_prior)
+    return G, disp, torch.from_numpy(weights).double(), report

@@ -115,6 +115,12 @@ def _np(t, copy: bool = False) -> np.ndarray:
     return np.array(a, dtype=np.float64, order="C") if copy else np.ascontiguousarray(a, dtype=np.float64)
 
 
+def _float_np(t) -> np.ndarray:
+    """A C-contiguous numpy view (or copy) of a tensor or array, float32 if it is, else float64."""
+    a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
+    return np.ascontiguousarray(a, dtype=np.float32 if a.dtype == np.float32 else np.float64)
+
+
 def _index(t) -> np.ndarray:
     a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
     return np.ascontiguousarray(a, dtype=np.int64).reshape(-1)
@@ -169,13 +175,16 @@ def _problem(G: np.ndarray, D: np.ndarray, h: int, w: int, intrinsics, ii, jj, t
     N, n = D.shape
     ii_n, jj_n = _index(ii), _index(jj)
     E = len(ii_n)
-    T = _np(targets, copy=True).reshape(E, n, 2)  # (one copy, whatever the caller's dtype)
-    W = np.nan_to_num(_np(weights).reshape(E, n, 2), nan=0.0, posinf=0.0)  # (a copy: clipped in place)
+    # Targets and weights keep a float32 caller's dtype: the kernels widen each value to float64
+    # exactly before any arithmetic, so the result is the float64 one, and a global BA's two
+    # (E, n, 2) arrays take half the memory
+    T = _float_np(targets).reshape(E, n, 2)  # (read only: the caller's array, or a view of it)
+    W = np.nan_to_num(_float_np(weights).reshape(E, n, 2), nan=0.0, posinf=0.0)  # (a copy: clipped in place)
     np.clip(W, 0, None, out=W)
     bad = ~np.isfinite(T)
     if bad.any():  # a broken target gets no say instead of poisoning the whole system
         W[bad] = 0.0
-        T = np.nan_to_num(T, nan=0.0, posinf=0.0, neginf=0.0)
+        T = np.nan_to_num(T, nan=0.0, posinf=0.0, neginf=0.0)  # (a copy)
     K = _np(intrinsics).reshape(4)
     fixed_n = _np(fixed).astype(bool).reshape(N)
     var = np.full(N, -1, np.int64)

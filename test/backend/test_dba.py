@@ -179,3 +179,28 @@ def test_a_gauss_newton_step_solves_the_full_normal_equations(scale_weight):
     full = torch.linalg.solve(H, b)
     assert torch.allclose(dxi, full[:6 * M], rtol=1e-6, atol=1e-9)
     assert torch.allclose(dd.reshape(-1), full[6 * M:], rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("scale_weight", [0.0, 2.0])
+def test_float32_targets_and_weights_give_the_float64_result_to_the_last_bit(scale_weight):
+    """The update operator's float32 targets and weights go into the BA as they are (a global BA's
+    float64 copies cost tens of MB): the kernels widen each value exactly, so the poses and depths
+    are those of the same values in float64, bit for bit, broken targets included; the caller's
+    arrays are left as they were."""
+    K, G, disp, ii, jj, targets, weights = _scene()
+    g = torch.Generator().manual_seed(2)
+    t32 = (targets + 0.3 * torch.randn(targets.shape, generator=g, dtype=D)).float()
+    w32 = (weights * torch.rand(weights.shape, generator=g, dtype=D)).float()
+    t32[0, 3, 5] = float("nan")
+    w32[1, 2, 7] = float("inf")
+    t_before, w_before = t32.clone(), w32.clone()
+    G0 = G.clone()
+    G0[1:] = se3_exp(torch.randn(4, 6, dtype=D, generator=g) * 0.02) @ G[1:]
+    fixed = torch.tensor([True] + [False] * 4)
+    params = BAParams(iterations=3, scale_weight=scale_weight)
+    scale_prior = disp * 1.1 if scale_weight else None
+    a = dense_ba(G0, disp * 1.2, K, ii, jj, t32, w32, fixed, params, scale_prior=scale_prior)
+    b = dense_ba(G0, disp * 1.2, K, ii, jj, t32.double(), w32.double(), fixed, params, scale_prior=scale_prior)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    assert a[2].cost_after == b[2].cost_after < a[2].cost_before and not torch.equal(a[0], G0)
+    assert torch.equal(t32.nan_to_num(nan=7.0), t_before.nan_to_num(nan=7.0)) and torch.equal(w32, w_before)
