@@ -132,7 +132,9 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
             "images_received": int(diag.get("images", -1)),  # (sent - this: lost in transport, best effort)
             "drops": int(diag.get("queue_drops", -1)), "processed_fps": float(diag.get("fps", "nan")),
             "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
-            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1), "vo_node_rss_mb": rss,
+            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
+            "frames_over_100ms": int((lat > 100).sum()),  # (p95 <= 100 ms allows 5 in 100)
+            "latency_ms_by_frame_first_30": [round(float(v)) for v in lat[:30]], "vo_node_rss_mb": rss,
             "odometry_ate_sim3_pct_of_path": live_ate, **final,
             "keyframes": int(diag.get("keyframes", -1)), "mapper_backlog_max": max(backlog, default=-1),
             "tracker_resets": int(diag.get("worker_resets", -1)),

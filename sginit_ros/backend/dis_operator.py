@@ -59,15 +59,30 @@ class DisFlowOperator:
         self._dis(), self._dis(residual=True)  # an unknown preset fails here
         self._pool = _shared_pool(self.p.threads) if self.p.threads > 1 else None
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._ahead: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # look_ahead's
         self.flow_calls = 0
+        self.looks_taken = 0  # looks taken ahead that a first round then used
 
     def forget(self, keyframe_id: int) -> None:
-        for key in [k for k in self._cache if keyframe_id in k]:
-            del self._cache[key]
+        for store in (self._cache, self._ahead):
+            for key in [k for k in store if keyframe_id in k]:
+                del store[key]
+
+    def look_ahead(self, images, edges, induced, hint=None) -> None:
+        """targets()' first look at edges of a graph not optimised yet (a warm-up being collected,
+        while the mapper would idle), kept aside: the next targets() call takes each as its own
+        first look where the estimate still induces exactly the same flow on the edge (so the
+        result is the same to the last bit), and drops the others."""
+        todo = [e for e, key in enumerate(edges) if key not in self._cache and key not in self._ahead]
+        E, (h, w) = len(edges), induced.shape[1:3]
+        targets, weights = np.zeros((E, h, w, 2), np.float32), np.zeros((E, h, w, 2), np.float32)
+        self._measure(images, edges, induced, todo, targets, weights, hint, store=self._ahead)
 
     def targets(self, images, edges, induced, hint=None):
         targets, weights, todo = self._from_cache(edges, induced, self.p.recompute_threshold, self._settled(edges))
-        self._measure(images, edges, induced, todo, targets, weights, hint, cache=True)
+        if self._ahead:
+            todo = self._take_ahead(edges, induced, todo, targets, weights)
+        self._measure(images, edges, induced, todo, targets, weights, hint, store=self._cache)
         return targets, weights
 
     def remeasure(self, images, edges, induced, reuse_px: float = 0.0):
@@ -77,7 +92,7 @@ class DisFlowOperator:
         measurement was made from an induced flow within reuse_px (mean, BA px) of this one
         keeps it (the window's last look at it, from nearly the same start)."""
         targets, weights, todo = self._from_cache(edges, induced, reuse_px, [False] * len(edges))
-        self._measure(images, edges, induced, todo, targets, weights, None, cache=False)
+        self._measure(images, edges, induced, todo, targets, weights, None, store=None)
         return targets, weights
 
     def _from_cache(self, edges, induced, threshold: float, settled: list[bool]):
@@ -97,9 +112,32 @@ class DisFlowOperator:
                 todo.append(e)
         return targets, weights, todo
 
-    def _measure(self, images, edges, induced, todo, targets, weights, hint, cache: bool) -> None:
+    def _take_ahead(self, edges, induced, todo, targets, weights) -> list[int]:
+        """The looks taken ahead whose start is exactly this estimate's, into targets, weights and
+        the cache, an edge with its reverse (measured as a pair); returns the rest of todo. Every
+        look taken ahead is used here or dropped."""
+        index = {key: e for e, key in enumerate(edges)}
+
+        def same(e):
+            ahead = self._ahead.get(edges[e])
+            return ahead is not None and np.array_equal(ahead[0], induced[e])
+
+        rest = []
+        for e in todo:
+            back = index.get(edges[e][::-1])
+            if not (same(e) and (back is None or same(back))):
+                rest.append(e)
+                continue
+            self._cache[edges[e]] = ahead = self._ahead[edges[e]]
+            targets[e], weights[e] = ahead[1], ahead[2]
+            self.looks_taken += 1
+        self._ahead.clear()
+        return rest
+
+    def _measure(self, images, edges, induced, todo, targets, weights, hint, store: dict | None) -> None:
         """DIS for the edges `todo` (indices into edges), each with its reverse edge when that
-        is in the graph too; fills targets and weights in place."""
+        is in the graph too; fills targets and weights in place and keeps each look in `store`
+        (None: nowhere, every look is a later one)."""
         index = {key: e for e, key in enumerate(edges)}
         done = set()
         jobs = []  # (e, back, i, j, start() -> (init_f, init_b), prewarp)
@@ -109,7 +147,7 @@ class DisFlowOperator:
             i, j = edges[e]
             back = index.get((j, i))
             size = images[i].shape[:2]
-            seen = (i, j) in self._cache or not cache
+            seen = store is None or (i, j) in self._cache
             guess = hint(i, j) if hint is not None and not seen else None
             if guess is not None:
                 # a first look at this edge: the estimate may be far off, the chained
@@ -129,12 +167,12 @@ class DisFlowOperator:
                 done.add(back)
         for (e, back, i, j, _, _), ((t_f, w_f), (t_b, w_b)) in zip(jobs, self._pairs(images, jobs)):
             targets[e], weights[e] = t_f, w_f
-            if cache:
-                self._cache[(i, j)] = (induced[e].copy(), t_f, w_f)
+            if store is not None:
+                store[(i, j)] = (induced[e].copy(), t_f, w_f)
             if back is not None:
                 targets[back], weights[back] = t_b, w_b
-                if cache:
-                    self._cache[(j, i)] = (induced[back].copy(), t_b, w_b)
+                if store is not None:
+                    store[(j, i)] = (induced[back].copy(), t_b, w_b)
 
     def _pairs(self, images, jobs) -> list:
         """_pair of every job, in order: the jobs spread over the threads, or a lone job's two

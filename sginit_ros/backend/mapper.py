@@ -12,12 +12,12 @@ import numpy as np
 import torch
 
 from sginit_ros.backend.ba_round import ba_round
-from sginit_ros.backend.dba import BAParams, BAReport
+from sginit_ros.backend.dba import BAParams, BAReport, induced_flow_of_edges
 from sginit_ros.backend.scale import ScaleKeeper, observed_prior_scale
 from sginit_ros.config import FrontendConfig
 from sginit_ros.frontend import covariance
 from sginit_ros.frontend.initializers import Initializer
-from sginit_ros.frontend.keyframe_graph import KeyframeGraph
+from sginit_ros.frontend.keyframe_graph import KeyframeGraph, band_pairs
 from sginit_ros.frontend.types import Keyframe
 from sginit_ros.geometry.lie import se3_inv, se3_orthonormalize
 
@@ -60,6 +60,7 @@ class Mapper:
         self.scale, self._lock, self.grid_hw = scale, lock, grid_hw
         self._mapped = threading.Condition(lock)  # notified when a run is written back or fails
         self.failed = False  # a run raised: nothing will clear its backlog (the caller resets)
+        self._looked_ahead: set[tuple[int, int]] = set()  # warm-up edges look_ahead measured
         self.ba_params = BAParams(iterations=cfg.ba_iterations, prior_weight=cfg.depth_prior_weight,
                                   scale_weight=cfg.depth_scale_weight, huber_px=cfg.huber_px,
                                   threads=cfg.flow_threads)  # (the update operator's threads are idle during BA)
@@ -75,6 +76,22 @@ class Mapper:
         """Keyframes the mapper has in hand or can take now (a warm-up still being collected: none)."""
         g = self.graph
         return len(g.optimizing) + (len(g.pending) if self.has_work else 0)
+
+    @property
+    def work_ahead_due(self) -> bool:
+        """A warm-up being collected has keyframes whose DepthNet was deferred or warm-up edges
+        not yet looked at (look_ahead)."""
+        g = self.graph
+        if g.initialized or self.has_work:
+            return False
+        if any(g.keyframes[k].depth_input is not None for k in g.active):
+            return True
+        return hasattr(self.operator, "look_ahead") and any(e not in self._looked_ahead for e in self._warmup_edges())
+
+    def _warmup_edges(self) -> list[tuple[int, int]]:
+        """The warm-up graph's edges among the keyframes collected so far (connect_warmup's rule)."""
+        ids = self.graph.active
+        return [(ids[n], ids[m]) for n, m in band_pairs(len(ids), self.cfg.init_edge_radius)]
 
     def wait_for_backlog(self, max_lag: int, timeout: float) -> bool:
         """Under the state lock (released while waiting): until at most max_lag keyframes are in the
@@ -113,6 +130,34 @@ class Mapper:
         kf.prior_disp, kf.disp, kf.depth_input = raw, disp, None
         if self.cfg.depth_prior_weight > 0:
             kf.disp_prior = disp.clone()
+
+    def look_ahead(self, K_ba: torch.Tensor) -> None:
+        """While a warm-up is collected: the first looks of its first round at the edges among the
+        keyframes so far, from the start their poses and depths induce now, taken ahead by the
+        operator (run_depth_priors first). The round takes each whose start is still exactly the
+        same, so the warm-up's result does not change, and the optimisation the frames arriving
+        meanwhile wait for is shorter."""
+        g = self.graph
+        with self._lock:
+            if not self.work_ahead_due or not hasattr(self.operator, "look_ahead"):
+                return
+            if any(g.keyframes[k].depth_input is not None for k in g.active):
+                return  # (queued after run_depth_priors: the next call)
+            edges = [e for e in self._warmup_edges() if e not in self._looked_ahead]
+            ids = sorted({k for e in edges for k in e})
+            G = torch.stack([g.keyframes[k].G for k in ids])
+            disp = torch.stack([g.keyframes[k].disp for k in ids])
+            images = {k: g.keyframes[k].image for k in ids}
+            generation = g.generation
+            self._looked_ahead.update(edges)
+        pos = {k: n for n, k in enumerate(ids)}
+        induced = induced_flow_of_edges(G, disp, K_ba, torch.tensor([pos[i] for i, _ in edges]),
+                                        torch.tensor([pos[j] for _, j in edges]))
+        hint = None if self.initializer.induces_edge_flow else self.graph.chain_flow
+        self.operator.look_ahead(images, edges, induced, hint)
+        with self._lock:
+            if generation != g.generation:
+                self._looked_ahead.clear()  # (a new session meanwhile: its ids are new)
 
     # ------------------------------------------------------------------ plan / optimise / apply
     def plan(self, K_ba: torch.Tensor) -> MappingJob | None:

@@ -11,7 +11,7 @@ from sginit_ros.frontend.types import Status, Trajectory, TrackResult
 
 class PoseNetOdometry:
     background_mapping = False  # (nothing to map)
-    has_pending = False
+    has_pending = has_work_ahead = False
     pipelined = False
     mapping_runs = 0
 

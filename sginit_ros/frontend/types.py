@@ -74,6 +74,9 @@ class Odometry(Protocol):
     @property
     def has_pending(self) -> bool: ...
 
+    @property
+    def has_work_ahead(self) -> bool: ...  # (a mapper thread may do it: VisualOdometry.has_work_ahead)
+
     def map_pending(self) -> bool: ...
 
     def keyframe_history(self, last: int | None = None) -> list[tuple[int, np.ndarray]]: ...

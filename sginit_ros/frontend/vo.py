@@ -1,20 +1,17 @@
 """`VisualOdometry`: the facade every driver (batch CLI, ROS node, bag replay) uses.
 
-track(frame) -> TrackResult for every frame; finish() -> Trajectory; reset().
-Inside: motion filter -> keyframe? -> warm-up initialisation or a sliding-window
-round of (update operator -> dense BA). Non-keyframes get a motion-only pose
-relative to their keyframe, and are interpolated between the refined keyframes
-in the final trajectory. No ROS imports.
+track(frame) -> TrackResult for every frame; finish() -> Trajectory; reset(). Inside: motion filter
+-> keyframe? -> warm-up initialisation or a sliding-window round of (update operator -> dense BA).
+Non-keyframes get a motion-only pose relative to their keyframe, interpolated between the refined
+keyframes in the final trajectory. No ROS imports.
 
 With background_mapping=True, track() stops after the motion filter (a pose for the frame, new
 keyframes queued) and map_pending(), called from another thread, runs the window optimisation of
-the oldest queued keyframe (DROID's frontend/backend split): a live caller's latency no longer
-includes the BA; a mapper over frontend.max_pending_keyframes behind takes all in one round, and
-with frontend.max_mapping_lag >= 0 track() waits for a mapper that many keyframes behind.
-
-With frontend.mapping_schedule pipelined (frontend/pipelined.py) the split follows a fixed schedule
-instead: keyframe k's optimisation runs beside the tracker and is written back when keyframe
-k+1 is made, so a batch run and a live run that drops no frame give the same poses.
+the oldest queued keyframe (DROID's frontend/backend split); a mapper over
+frontend.max_pending_keyframes behind takes all in one round, and with frontend.max_mapping_lag >= 0
+track() waits for a mapper that many keyframes behind. With frontend.mapping_schedule pipelined
+(frontend/pipelined.py) keyframe k's optimisation runs beside the tracker and is written back when
+k+1 is made: a fixed schedule, so a batch run and a live run that drops no frame give the same poses.
 """
 from __future__ import annotations
 
@@ -98,6 +95,8 @@ class VisualOdometry:
     def track(self, frame: Frame) -> TrackResult:
         """The frame's pose. A new keyframe is optimised before returning unless
         background_mapping is set (then map_pending() does it)."""
+        if self.has_work_ahead:  # (not done by a mapper thread yet: done here, or waited for)
+            self.map_pending()
         with self._lock:
             if self.waits_for_mapper and not self.mapper.wait_for_backlog(self.cfg.max_mapping_lag, MAPPER_WAIT_S):
                 self.mapping_wait_timeouts += 1
@@ -118,16 +117,24 @@ class VisualOdometry:
         """Whether map_pending() has work (new keyframes, or a complete warm-up)."""
         return self.mapper.has_work
 
+    @property
+    def has_work_ahead(self) -> bool:
+        """Warm-up work map_pending() can do ahead (Mapper.look_ahead) where the frames wait for it: in line,
+        or live with the tracker waiting for the mapper (its effect on them then does not depend on timing)."""
+        return (not self.background_mapping or self.waits_for_mapper) and self.mapper.work_ahead_due
+
     def map_pending(self) -> bool:
-        """Optimise what track() queued: the warm-up once it is complete, else a window round
-        over the next new keyframe(s) (Mapper.next_batch). Safe to call from another thread;
-        returns whether an optimisation ran (call again while has_pending)."""
+        """Optimise what track() queued: the warm-up once it is complete (before, its work ahead),
+        else a window round over the next new keyframe(s) (Mapper.next_batch). Safe to call from
+        another thread; returns whether an optimisation ran (call again while has_pending)."""
         with self._map_lock:
             mapper = self.mapper
             mapper.run_depth_priors()
             with self._lock:
                 job = mapper.plan(self.K_ba)
             if job is None:
+                if self.has_work_ahead:
+                    mapper.look_ahead(self.K_ba)
                 return False
             try:
                 result = mapper.optimize(job)
@@ -210,17 +217,9 @@ class VisualOdometry:
         with keep_retired_depth)."""
         return self.graph.depths()
 
-    @property
-    def keyframes(self) -> dict[int, Keyframe]:
-        return self.graph.keyframes
-
-    @property
-    def active(self) -> list[int]:
-        return self.graph.active
-
-    @property
-    def initialized(self) -> bool:
-        return self.graph.initialized
+    keyframes = property(lambda self: self.graph.keyframes)  # dict[int, Keyframe]
+    active = property(lambda self: self.graph.active)  # list[int], oldest first
+    initialized = property(lambda self: self.graph.initialized)
 
     # ------------------------------------------------------------------ the frontend's steps
     def _track_frame(self, frame: Frame) -> tuple[TrackResult, Keyframe | None]:

@@ -275,7 +275,7 @@ class VoWorker:
         self._last_stamp, self._last_K, self._last_size = frame.stamp_ns, frame.K, frame.size
         self.stats["processed"] += 1
         latency = (time.monotonic_ns() - item.received_ns) / 1e6
-        if self._mapper is not None and self.vo.has_pending:
+        if self._mapper is not None and (self.vo.has_pending or self.vo.has_work_ahead):
             with self._cond:
                 self._map_wanted = True
                 self._cond.notify_all()

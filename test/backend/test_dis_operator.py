@@ -159,3 +159,26 @@ def test_remeasure_holds_one_jobs_full_resolution_starts_at_a_time(images):
         tracemalloc.stop()
     all_starts = len(edges) * images[0].size * 2 * 4  # every edge's float32 start flow at once
     assert peak < all_starts / 4, (peak, all_starts)
+
+
+def test_looks_taken_ahead_are_the_first_looks_when_the_start_is_the_same(images):
+    """look_ahead (a warm-up being collected) measures first looks early; the next targets() takes
+    each pair whose start is exactly the same, bit for bit what it would have measured, and
+    measures afresh (as a first look) the pairs whose start moved at all; the rest are dropped."""
+    induced = np.full((len(EDGES), 12, 40, 2), 0.5, np.float32)
+    induced[2:4] += 0.25  # (each pair its own start)
+    fresh = DisFlowOperator(8)
+    expected = fresh.targets(images, EDGES, induced)
+    op = DisFlowOperator(8)
+    op.look_ahead(images, EDGES[:4], induced[:4])  # (the first three keyframes' edges)
+    assert op.flow_calls == 4
+    moved = induced.copy()
+    moved[3, 0, 0, 0] += 1e-6  # the pair (2, 1) / (1, 2): its reverse edge's start moved a little
+    got = op.targets(images, EDGES, moved)
+    assert op.looks_taken == 2 and op.flow_calls == 4 + 4 and not op._ahead
+    for a, b in zip(got, expected):
+        assert np.array_equal(a[:2], b[:2]) and np.array_equal(a[4:], b[4:])
+    again = DisFlowOperator(8).targets(images, EDGES, moved)  # (the moved pair: a first look from its start)
+    assert all(np.array_equal(a[2:4], b[2:4]) for a, b in zip(got, again))
+    op.look_ahead(images, EDGES, induced)  # (looks the cache holds are not taken again)
+    assert op.flow_calls == 8

@@ -374,7 +374,7 @@ def test_auto_motion_filter_preset_is_medium_for_sginit_only(priors, mode, prese
 @pytest.mark.parametrize("defer", [True, False])
 def test_a_tracker_waiting_for_the_mapper_gives_sginits_in_line_map(priors, defer):
     """frontend.max_mapping_lag 0 with SG-Init: a mapper thread, DepthNet deferred to it or not,
-    and still the in-line run's map to the last bit."""
+    the warm-up's first looks taken ahead by it, and still the in-line run's map to the last bit."""
     src = SyntheticSource("urban", frames=24, seed=7, size=(96, 320))
     inline = build_vo(_cfg("sginit"), priors)
     for f in src:
@@ -382,5 +382,5 @@ def test_a_tracker_waiting_for_the_mapper_gives_sginits_in_line_map(priors, defe
     vo = build_vo(from_flat({"frontend.max_mapping_lag": 0, "frontend.defer_depth_prior": defer},
                             base=_cfg("sginit")), priors, background_mapping=True)
     assert not track_with_mapper_thread(vo, src)[1]
-    assert vo.mapping_runs >= 2 and vo.mapping_wait_timeouts == 0
+    assert vo.mapping_runs >= 2 and vo.mapping_wait_timeouts == 0 and vo.operator.looks_taken > 0
     assert np.array_equal(vo.finish().T_world_cam, inline.finish().T_world_cam)

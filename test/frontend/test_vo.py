@@ -11,6 +11,7 @@ from sginit_ros.data.frame import Frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.eval.trajectory_metrics import trajectory_errors
 from sginit_ros.backend.global_ba import refine_globally
+from sginit_ros.backend.mapper import Mapper
 from sginit_ros.backend.scale import path_length, scaled_about_first
 from sginit_ros.frontend.types import Status
 from sginit_ros.frontend.vo import VisualOdometry
@@ -368,6 +369,31 @@ def test_a_failed_mapping_run_does_not_leave_the_tracker_waiting(urban, monkeypa
     results, errors = track_with_mapper_thread(vo, urban)
     assert len(results) == len(urban) and errors and vo.mapper.failed
     assert vo.mapping_wait_timeouts == 0  # (the failure ended the wait, not the timeout)
+
+
+def test_the_warmups_first_looks_taken_ahead_leave_the_map_as_it_was(urban, monkeypatch):
+    """While a warm-up is collected, map_pending() measures the first looks at the edges among the
+    keyframes so far (Mapper.look_ahead); the warm-up's first round takes them instead, so its
+    optimisation measures less and the map is the same to the last bit, with no look made twice.
+    Live, only where the tracker waits for the mapper (else the timing would decide what is done)."""
+    def run():
+        vo, warmup_calls = VisualOdometry(SMALL), None
+        for f in urban:
+            calls, initialized = vo.operator.flow_calls, vo.initialized
+            vo.track(f)
+            if vo.initialized and not initialized:
+                warmup_calls = vo.operator.flow_calls - calls
+        return vo, warmup_calls
+
+    ahead, ahead_warmup = run()
+    assert ahead.operator.looks_taken > 0
+    never = VisualOdometry(replace(SMALL, max_mapping_lag=-1), background_mapping=True)
+    track_with_mapper_thread(never, urban)
+    assert never.initialized and never.operator.looks_taken == 0
+    monkeypatch.setattr(Mapper, "look_ahead", lambda self, K_ba: None)
+    plain, plain_warmup = run()
+    assert np.array_equal(ahead.finish().T_world_cam, plain.finish().T_world_cam)
+    assert ahead.operator.flow_calls == plain.operator.flow_calls and ahead_warmup < plain_warmup
 
 
 def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban, plain_run):

@@ -98,12 +98,13 @@ def test_a_live_worker_with_pipelined_mapping_gives_the_batch_runs_poses(urban):
 def test_a_live_worker_whose_tracker_waits_holds_the_warmups_frames(urban):
     """With frontend.max_mapping_lag the tracker waits for the warm-up's optimisation: a live queue
     then holds up to warmup_queue_size frames instead of dropping them (a gap there ruins the
-    warm-up); without the bound the queue keeps its size."""
+    warm-up); without the bound the queue keeps its size. Only the waiting tracker's warm-up gets
+    its first looks taken ahead (their timing then changes nothing)."""
     from dataclasses import replace
 
     frames = list(urban)[:30]
 
-    def drops(lag: int) -> tuple[int, int]:
+    def drops(lag: int) -> tuple[int, int, int]:
         cfg = replace(SMALL, max_mapping_lag=lag)
         outputs = []
         worker = VoWorker(lambda: VisualOdometry(cfg, background_mapping=True), outputs.append, print, live=True,
@@ -113,11 +114,12 @@ def test_a_live_worker_whose_tracker_waits_holds_the_warmups_frames(urban):
             worker.submit(FrameItem(f, "cam", time.monotonic_ns()))
         assert worker.wait_idle(timeout=120)
         worker.stop()
-        return worker.stats["dropped"], len(outputs)
+        return worker.stats["dropped"], len(outputs), worker.vo.operator.looks_taken
 
-    assert drops(0) == (0, len(frames))
-    dropped, tracked = drops(-1)
-    assert dropped > 0 and dropped + tracked == len(frames)
+    dropped, tracked, looks_taken = drops(0)
+    assert (dropped, tracked) == (0, len(frames)) and looks_taken > 0
+    dropped, tracked, looks_taken = drops(-1)
+    assert dropped > 0 and dropped + tracked == len(frames) and looks_taken == 0
 
 
 def test_a_live_worker_that_falls_behind_stops_waiting_for_the_mapper_instead_of_dropping(urban):
