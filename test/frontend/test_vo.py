@@ -20,6 +20,9 @@ from sginit_ros.geometry.projective import induced_flow
 from test.frontend.mapper_thread import track_with_mapper_thread
 
 SMALL = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2)
+# background mapping driven by hand: a tracker that waited for the mapper (the default) would wait
+# MAPPER_WAIT_S for every frame the test tracks while keyframes wait
+BY_HAND = replace(SMALL, max_mapping_lag=-1)
 
 
 @pytest.fixture(scope="module")
@@ -204,7 +207,7 @@ def test_retired_keyframes_keep_their_image_only_within_the_global_ba_reach(urba
 def test_background_mapping_queues_keyframes_for_the_mapper(urban):
     """background_mapping: track() stops before the BA and map_pending() (from any thread)
     optimises what queued up; every frame still gets a pose and the map stays accurate."""
-    vo = VisualOdometry(SMALL, background_mapping=True)
+    vo = VisualOdometry(BY_HAND, background_mapping=True)
     frames = list(urban)
     n = 0
     while len(vo.active) < SMALL.warmup_keyframes + 2:  # no mapper yet: the warm-up waits
@@ -273,7 +276,7 @@ def test_pipelined_mapping_gives_the_same_poses_however_long_the_mapper_takes(ur
 def test_keyframes_added_during_a_mapping_run_follow_the_optimised_window(urban):
     """A keyframe the frontend adds while the mapper optimises keeps its pose relative to
     the newest optimised keyframe (it was placed against that keyframe's old pose)."""
-    vo = VisualOdometry(SMALL, background_mapping=True)
+    vo = VisualOdometry(BY_HAND, background_mapping=True)
     frames = iter(urban)
     while not vo.has_pending or len(vo.active) < SMALL.warmup_keyframes:
         vo.track(next(frames))
@@ -309,7 +312,7 @@ def test_a_lagging_mapper_optimises_one_keyframe_per_round_as_in_line(urban):
     """With frontend.max_pending_keyframes above 1, queued keyframes are optimised one per window
     round, the newer ones outside the window as if not yet made; the window's retirements count
     only the planned keyframes."""
-    cfg = replace(SMALL, window_keyframes=SMALL.warmup_keyframes, max_pending_keyframes=3)
+    cfg = replace(BY_HAND, window_keyframes=SMALL.warmup_keyframes, max_pending_keyframes=3)
     vo = _lagging_mapper(urban, cfg, lag=3)
     queued = list(vo.graph.pending)
     job = vo.mapper.plan(vo.K_ba)
@@ -323,7 +326,7 @@ def test_a_lagging_mapper_optimises_one_keyframe_per_round_as_in_line(urban):
 
 
 def test_a_mapper_too_far_behind_takes_every_queued_keyframe_at_once(urban):
-    vo = _lagging_mapper(urban, SMALL, lag=2)  # (the default, 1: the schedule before one-by-one mapping)
+    vo = _lagging_mapper(urban, BY_HAND, lag=2)  # (the default, 1: the schedule before one-by-one mapping)
     queued = list(vo.graph.pending)
     job = vo.mapper.plan(vo.K_ba)
     assert job.ids[-len(queued):] == queued and not vo.graph.pending
@@ -433,7 +436,7 @@ def test_min_keyframe_gap_caps_the_keyframe_rate_after_the_warmup(urban, plain_r
 
 
 def test_a_mapping_run_planned_before_a_reset_is_dropped(urban):
-    vo = VisualOdometry(SMALL, background_mapping=True)
+    vo = VisualOdometry(BY_HAND, background_mapping=True)
     frames = iter(urban)
     while not vo.has_pending:
         vo.track(next(frames))
