@@ -10,8 +10,9 @@ judged. Without looping (--frames <= --drive-frames) it also scores against
 ground truth (ATE-dagger in % of path) the Odometry stream itself (the poses as
 published, before any later refinement) and the trajectory vo_node writes when
 it stops (refined keyframes, the frames between interpolated): what a live run
-at that rate ends with. Targets at 192x640: median
-<= 150 ms at 10 Hz, no drops at 10 Hz, bounded memory.
+at that rate ends with. #28's targets at 192x640 and 10 Hz: no drops, latency
+median <= 50 ms and p95 <= 100 ms (frames_over_100ms at most 5 in 100), the
+written trajectory within 1.25x of the offline run's ATE-dagger, bounded memory.
 SGINIT_BENCH_NODE_LOG=PREFIX keeps vo_node's log per rate.
 
   .venv/bin/python bench/ros_latency.py --frames 2000 --rates 10 20
