@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from sginit_ros.cpu_info import machine_summary
+from sginit_ros.ros.inputs import GATE_REJECTIONS, STAMP_REJECTIONS
 
 
 def rss_mb(pid: int) -> float:
@@ -84,11 +85,13 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     while (img_pub.get_subscription_count() == 0 or info_pub.get_subscription_count() == 0) \
             and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.1)
+    info = CameraInfo(height=frames[0].shape[0], width=frames[0].shape[1])
+    info.k = [float(v) for v in K.ravel()]
+    info_pub.publish(info)  # (reliable: vo_node has a calibration before the first image, which it would
+    # refuse otherwise when that image's own camera_info, on the other topic, came in after it)
     settle = time.monotonic() + 1.0  # (a match seen here may not be complete on vo_node's side yet: the
     while time.monotonic() < settle:  # first best-effort frames were lost, and a run then differs from offline)
         rclpy.spin_once(node, timeout_sec=0.05)
-    info = CameraInfo(height=frames[0].shape[0], width=frames[0].shape[1])
-    info.k = [float(v) for v in K.ravel()]
     rss = {}
     t0 = time.monotonic()
     for k in range(n_frames):
@@ -131,6 +134,7 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
     return {"rate_hz": rate, "frames_sent": n_frames, "odometry_received": len(latencies),
             "latency_ms_median_per_1000": blocks,
             "images_received": int(diag.get("images", -1)),  # (sent - this: lost in transport, best effort)
+            "images_refused": _refusals(diag),
             "drops": int(diag.get("queue_drops", -1)), "processed_fps": float(diag.get("fps", "nan")),
             "output_fps": round(len(latencies) / elapsed, 2), "latency_ms_median": round(float(np.median(lat)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
@@ -141,6 +145,12 @@ def run_rate(frames, gt, K, rate: float, n_frames: int, size: str, domain: str, 
             "tracker_resets": int(diag.get("worker_resets", -1)),
             "mapping_wait_lifted": int(diag.get("worker_mapping_wait_lifted", -1)),  # (the node fell behind)
             "engine_errors": int(diag.get("worker_engine_errors", -1)), "vo_node_exit": vo.returncode}
+
+
+def _refusals(diag: dict) -> dict:
+    """vo_node's refusal counters that are not zero (its input gate's, and its worker's stamp screen's)."""
+    counts = {k: diag.get(k, 0) for k in GATE_REJECTIONS} | {k: diag.get(f"worker_{k}", 0) for k in STAMP_REJECTIONS}
+    return {k: int(v) for k, v in counts.items() if int(v)}
 
 
 def _ate_pct(gt: np.ndarray, est: np.ndarray) -> float:
