@@ -136,6 +136,16 @@ def _numpy_in(x: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(x.float().cpu().numpy())
 
 
+def _ort_session(ort, graph: bytes, options):
+    """An ONNX Runtime CPU session of a graph, read from a file: onnxruntime's Python session keeps
+    the bytes it was built from for as long as it lives (the fp32 pair's 107 MB beside its own copy
+    of the weights); the file goes once the session has read it."""
+    with tempfile.TemporaryDirectory(prefix="sginit_onnx_") as folder:
+        path = Path(folder) / "graph.onnx"
+        path.write_bytes(graph)
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
 class OnnxRuntimeRunner:
     """fp32 or int8 networks on ONNX Runtime's CPU kernels (faster than torch's on CPUs without
     native bf16)."""
@@ -156,7 +166,7 @@ class OnnxRuntimeRunner:
         # ORT's idle workers spin by default: between calls they would hold the core that the
         # update operator's DIS threads and the BA need (on 2 cores, 2 threads ran no faster than 1)
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self.depth, self.pose = (ort.InferenceSession(g, options, providers=["CPUExecutionProvider"]) for g in graphs)
+        self.depth, self.pose = (_ort_session(ort, g, options) for g in graphs)
 
     def depth_sigmoid(self, x: torch.Tensor) -> torch.Tensor:
         (out,) = self.depth.run(None, {"x": _numpy_in(x)})

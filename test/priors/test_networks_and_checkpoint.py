@@ -169,6 +169,10 @@ def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
         assert a.shape == b.shape and float(((a - b).abs() / a).max()) < 1e-4
     Ta, Tb = torch_priors.relative_pose(frames[:2], frames[1:]), onnx_priors.relative_pose(frames[:2], frames[1:])
     assert Tb.dtype == torch.float64 and torch.allclose(Ta, Tb, atol=1e-5)
+    # each session holds the weights once: not also the serialized graph it was built from (onnxruntime's
+    # Python session keeps such bytes for its lifetime: 107 MB for the shipped fp32 pair)
+    for session in (onnx_priors.runner.depth, onnx_priors.runner.pose):
+        assert not [name for name, v in vars(session).items() if isinstance(v, (bytes, bytearray)) and len(v) > 1000]
     with pytest.raises(PriorsError, match="fp32 on the CPU"):
         Priors(checkpoint, precision="bf16", runtime="onnxruntime")
     with pytest.raises(PriorsError, match="runtime must be one of"):
