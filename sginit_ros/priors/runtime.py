@@ -139,11 +139,15 @@ def _numpy_in(x: torch.Tensor) -> np.ndarray:
 def _ort_session(ort, graph: bytes, options):
     """An ONNX Runtime CPU session of a graph, read from a file: onnxruntime's Python session keeps
     the bytes it was built from for as long as it lives (the fp32 pair's 107 MB beside its own copy
-    of the weights); the file goes once the session has read it."""
-    with tempfile.TemporaryDirectory(prefix="sginit_onnx_") as folder:
-        path = Path(folder) / "graph.onnx"
-        path.write_bytes(graph)
-        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    of the weights); the file goes once the session has read it. No writable temporary folder: from
+    the bytes."""
+    try:
+        with tempfile.TemporaryDirectory(prefix="sginit_onnx_") as folder:
+            path = Path(folder) / "graph.onnx"
+            path.write_bytes(graph)
+            return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except OSError:
+        return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
 
 
 class OnnxRuntimeRunner:

@@ -1,6 +1,7 @@
 import argparse
 import os
 import re
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -157,7 +158,7 @@ def test_priors_run_channels_last_copies_with_the_checkpoints_outputs(checkpoint
     assert torch.allclose(plain.inv_depth(frames[:1]), inv, rtol=1e-4, atol=1e-6)
 
 
-def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
+def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint, monkeypatch, tmp_path):
     """The ONNX graphs are exported from the loaded networks: the same inverse depth and pose
     as torch's fp32 to float rounding, for single frames and batches."""
     frames = torch.rand(3, 3, *SIZE)
@@ -173,6 +174,9 @@ def test_onnx_runtime_gives_the_checkpoints_outputs(checkpoint):
     # Python session keeps such bytes for its lifetime: 107 MB for the shipped fp32 pair)
     for session in (onnx_priors.runner.depth, onnx_priors.runner.pose):
         assert not [name for name, v in vars(session).items() if isinstance(v, (bytes, bytearray)) and len(v) > 1000]
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "missing"))  # (no temporary folder: from the bytes)
+    no_tmp = Priors(checkpoint, precision="fp32", runtime="onnxruntime")
+    assert torch.equal(no_tmp.inv_depth(frames), onnx_priors.inv_depth(frames))
     with pytest.raises(PriorsError, match="fp32 on the CPU"):
         Priors(checkpoint, precision="bf16", runtime="onnxruntime")
     with pytest.raises(PriorsError, match="runtime must be one of"):
