@@ -17,7 +17,7 @@ from sginit_ros.backend.scale import ScaleKeeper, observed_prior_scale
 from sginit_ros.config import FrontendConfig
 from sginit_ros.frontend import covariance
 from sginit_ros.frontend.initializers import Initializer
-from sginit_ros.frontend.keyframe_graph import KeyframeGraph, band_pairs
+from sginit_ros.frontend.keyframe_graph import KeyframeGraph
 from sginit_ros.frontend.types import Keyframe
 from sginit_ros.geometry.lie import se3_inv, se3_orthonormalize
 
@@ -84,14 +84,16 @@ class Mapper:
         g = self.graph
         if g.initialized or self.has_work:
             return False
-        if any(g.keyframes[k].depth_input is not None for k in g.active):
-            return True
-        return hasattr(self.operator, "look_ahead") and any(e not in self._looked_ahead for e in self._warmup_edges())
+        return self._depth_deferred() or bool(self._edges_to_look_at())
 
-    def _warmup_edges(self) -> list[tuple[int, int]]:
-        """The warm-up graph's edges among the keyframes collected so far (connect_warmup's rule)."""
-        ids = self.graph.active
-        return [(ids[n], ids[m]) for n, m in band_pairs(len(ids), self.cfg.init_edge_radius)]
+    def _depth_deferred(self) -> bool:
+        return any(self.graph.keyframes[k].depth_input is not None for k in self.graph.active)
+
+    def _edges_to_look_at(self) -> list[tuple[int, int]]:
+        """The warm-up edges among the keyframes collected so far that look_ahead has not measured."""
+        if not hasattr(self.operator, "look_ahead"):
+            return []
+        return [e for e in self.graph.warmup_edges() if e not in self._looked_ahead]
 
     def wait_for_backlog(self, max_lag: int, timeout: float) -> bool:
         """Under the state lock (released while waiting): until at most max_lag keyframes are in the
@@ -139,11 +141,12 @@ class Mapper:
         meanwhile wait for is shorter."""
         g = self.graph
         with self._lock:
-            if not self.work_ahead_due or not hasattr(self.operator, "look_ahead"):
+            # (a DepthNet still deferred was queued after run_depth_priors: the next call)
+            if g.initialized or self.has_work or self._depth_deferred():
                 return
-            if any(g.keyframes[k].depth_input is not None for k in g.active):
-                return  # (queued after run_depth_priors: the next call)
-            edges = [e for e in self._warmup_edges() if e not in self._looked_ahead]
+            edges = self._edges_to_look_at()
+            if not edges:
+                return
             ids = sorted({k for e in edges for k in e})
             G = torch.stack([g.keyframes[k].G for k in ids])
             disp = torch.stack([g.keyframes[k].disp for k in ids])

@@ -63,10 +63,13 @@ class KeyframeGraph:
     def add_frame(self, index: int, stamp_ns: int, keyframe_id: int, T_kf_cam: np.ndarray) -> None:
         self.frames.append(index, stamp_ns, keyframe_id, False, T_kf_cam)
 
-    def connect_warmup(self) -> None:
-        """The warm-up's graph: every pair of active keyframes up to init_edge_radius apart."""
+    def warmup_edges(self) -> list[tuple[int, int]]:
+        """The warm-up's graph over the active keyframes: every pair up to init_edge_radius apart."""
         ids = self.active
-        self.edges = [(ids[n], ids[m]) for n, m in band_pairs(len(ids), self.cfg.init_edge_radius)]
+        return [(ids[n], ids[m]) for n, m in band_pairs(len(ids), self.cfg.init_edge_radius)]
+
+    def connect_warmup(self) -> None:
+        self.edges = self.warmup_edges()
 
     def connect_new(self, new_ids: list[int]) -> None:
         """Edges both ways from each new keyframe to its edge_radius predecessors; then the window
