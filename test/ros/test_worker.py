@@ -98,8 +98,9 @@ def test_a_live_worker_with_pipelined_mapping_gives_the_batch_runs_poses(urban):
 def test_a_live_worker_whose_tracker_waits_holds_the_warmups_frames(urban):
     """With frontend.max_mapping_lag the tracker waits for the warm-up's optimisation: a live queue
     then holds up to warmup_queue_size frames instead of dropping them (a gap there ruins the
-    warm-up); without the bound the queue keeps its size. Only the waiting tracker's warm-up gets
-    its first looks taken ahead (their timing then changes nothing)."""
+    warm-up); without the bound the queue keeps its size. The waiting tracker's warm-up gets its
+    first looks taken ahead (by the worker's mapper, or by track() before the next frame; that lag -1
+    takes none: test_vo.py)."""
     from dataclasses import replace
 
     frames = list(urban)[:30]
@@ -119,7 +120,7 @@ def test_a_live_worker_whose_tracker_waits_holds_the_warmups_frames(urban):
     dropped, tracked, looks_taken = drops(0)
     assert (dropped, tracked) == (0, len(frames)) and looks_taken > 0
     dropped, tracked, looks_taken = drops(-1)
-    assert dropped > 0 and dropped + tracked == len(frames) and looks_taken == 0
+    assert dropped > 0 and dropped + tracked == len(frames)  # (dropping, it never starts a warm-up)
 
 
 def test_a_live_worker_that_falls_behind_stops_waiting_for_the_mapper_instead_of_dropping(urban):
