@@ -16,6 +16,7 @@ $(STAMP): requirements.txt requirements-test.txt constraints.txt setup.py setup.
 	$(PY) -m pip install $(PIP_FLAGS) -r requirements.txt -r requirements-test.txt -c constraints.txt
 	$(PY) -m pip install $(PIP_FLAGS) --no-deps --no-build-isolation -e .
 	$(PY) -m sginit_ros.backend.ba_kernels  # numba compiles the BA core into its cache, once per install
+	$(PY) -m sginit_ros.geometry.flow_kernels  # and the update operator's kernels
 	touch $@
 
 venv: $(STAMP)

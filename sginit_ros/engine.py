@@ -64,7 +64,9 @@ def build_vo(cfg, priors=None, background_mapping: bool = False, keep_retired_de
 def load_ba_kernels() -> float:
     """The BA core's kernels loaded from numba's cache now, once per process (seconds taken): numba
     loads each at its first call, 0.25 s in all on a 2-core CPU, which would land in the warm-up's
-    optimisation, the step that live frames already wait longest for."""
+    optimisation, the step that live frames already wait longest for. The update operator's
+    kernels (geometry/flow_kernels.py) too."""
     from sginit_ros.backend.ba_kernels import compile_all
+    from sginit_ros.geometry.flow_kernels import compile_all as compile_flow_kernels
 
-    return compile_all()
+    return compile_all() + compile_flow_kernels()

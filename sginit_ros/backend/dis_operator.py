@@ -19,8 +19,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from sginit_ros.geometry.flow import (compose_flows, full_grid, invert_flow, make_dis, photometric_check,
-                                      pool_to_grid, sample_at, upsample_flow)
+from sginit_ros.geometry.flow import (compose_flows, flow_pair_on_grid, full_grid, invert_flow, make_dis, sample_at,
+                                      upsample_flow)
 
 
 class UpdateOperator(Protocol):
@@ -227,15 +227,8 @@ class DisFlowOperator:
         return dis
 
     def _reduce(self, img_a, img_b, f_ab, f_ba):
-        """Confidence of flow a->b and its reduction to the BA grid."""
-        xy, photo, inside = photometric_check(img_a, img_b, f_ab)
-        back = cv2.remap(f_ba, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=(1e4, 1e4))
-        fb = f_ab + back
-        fb2 = fb[..., 0] * fb[..., 0] + fb[..., 1] * fb[..., 1]  # squared: no square root needed
-        conf = np.exp(-(fb2 / np.float32(self.p.fb_sigma ** 2) + (photo / np.float32(self.p.photo_sigma)) ** 2))
-        conf *= inside
-        return pool_to_grid(xy, conf.astype(np.float32, copy=False), self.s)
+        """Confidence of flow a->b (forward-backward and photometric) and its reduction to the BA grid."""
+        return flow_pair_on_grid(img_a, img_b, f_ab, f_ba, self.p.fb_sigma, self.p.photo_sigma, self.s)
 
 
 @lru_cache(maxsize=None)

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from sginit_ros.config import DIS_PRESETS
+from sginit_ros.geometry import flow_kernels
 
 # (the names come from the config, which validates them without importing OpenCV)
 PRESETS = {name: getattr(cv2, f"DISOPTICAL_FLOW_PRESET_{name.upper()}") for name in DIS_PRESETS}
@@ -60,13 +61,57 @@ def photometric_check(img_a: np.ndarray, img_b: np.ndarray, flow_ab: np.ndarray)
     return xy, photo, inside
 
 
+def _kernels_apply(size: tuple[int, int], s: int) -> bool:
+    """Whether the compiled kernels give cv2.resize INTER_AREA's numbers: s divides the image (else
+    OpenCV weighs partial pixels) and s > 2 (at 2 OpenCV's vector code adds in another order)."""
+    return s > 2 and size[0] % s == 0 and size[1] % s == 0
+
+
+def flow_pair_on_grid(img_a: np.ndarray, img_b: np.ndarray, f_ab: np.ndarray, f_ba: np.ndarray,
+                      fb_sigma: float, photo_sigma: float, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flow a->b on the BA grid (pool_to_grid), its confidence from the forward-backward error
+    against flow b->a (fb_sigma, full-resolution px) and the grey-level error (photo_sigma);
+    zero where it leaves image b. Compiled kernels where they give the same numbers (_kernels_apply)."""
+    h, w = img_a.shape[:2]
+    if not _kernels_apply((h, w), s) or img_a.ndim != 2 or f_ab.dtype != np.float32 or f_ba.dtype != np.float32:
+        return _flow_pair_on_grid_numpy(img_a, img_b, f_ab, f_ba, fb_sigma, photo_sigma, s)
+    xy = full_grid(h, w) + f_ab  # (one 2-channel map for both lookups)
+    grey_b = cv2.remap(img_b, xy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    back = cv2.remap(f_ba, xy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(1e4, 1e4))
+    exponent = np.empty((h, w), np.float32)
+    flow_kernels.confidence_exponent(img_a, grey_b, np.ascontiguousarray(f_ab), back, np.float32(fb_sigma ** 2),
+                                     np.float32(photo_sigma), exponent)
+    return flow_kernels.pool_confidence(xy, np.exp(exponent, out=exponent), int(s))
+
+
+def _flow_pair_on_grid_numpy(img_a, img_b, f_ab, f_ba, fb_sigma, photo_sigma, s):
+    """flow_pair_on_grid in numpy and OpenCV (any size; the kernels' reference)."""
+    xy, photo, inside = photometric_check(img_a, img_b, f_ab)
+    back = cv2.remap(f_ba, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=(1e4, 1e4))
+    fb = f_ab + back
+    fb2 = fb[..., 0] * fb[..., 0] + fb[..., 1] * fb[..., 1]  # squared: no square root needed
+    conf = np.exp(-(fb2 / np.float32(fb_sigma ** 2) + (photo / np.float32(photo_sigma)) ** 2))
+    conf *= inside
+    return _pool_to_grid_numpy(xy, conf.astype(np.float32, copy=False), s)
+
+
 def pool_to_grid(xy_full: np.ndarray, conf: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
     """Full-resolution target coordinates and confidence -> BA-grid targets (in BA-grid
     pixels) and per-channel weights.
 
     The confidence-weighted mean *flow* of each s x s block is added to the block centre:
     averaging target coordinates instead would move the source point to the confident part
-    of the block while BA projects the centre (a bias of up to (s-1)/2 px)."""
+    of the block while BA projects the centre (a bias of up to (s-1)/2 px). A compiled kernel
+    where it gives the same numbers (_kernels_apply)."""
+    size = conf.shape
+    if _kernels_apply(size, s) and xy_full.dtype == np.float32 and conf.dtype == np.float32:
+        return flow_kernels.pool_confidence(np.ascontiguousarray(xy_full), np.ascontiguousarray(conf), int(s))
+    return _pool_to_grid_numpy(xy_full, conf, s)
+
+
+def _pool_to_grid_numpy(xy_full: np.ndarray, conf: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """pool_to_grid in numpy and OpenCV (any size; the kernel's reference)."""
     size = conf.shape
     hb, wb = size[0] // s, size[1] // s
     flow = (xy_full - full_grid(*size)) / s
