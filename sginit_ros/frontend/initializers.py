@@ -194,7 +194,9 @@ class SGInit(Initializer):
         init = self.fallback.keyframe(image, history, shape, initialized)
         if self._uses_priors(initialized):
             if self.use_depth:
-                x = self.priors.prepare(self._image if self._image is not None else image)
+                # (with PoseNet, observe() prepared this frame already: the same input for DepthNet)
+                x = self._prev if self.use_pose and self._image is not None and self._prev is not None else \
+                    self.priors.prepare(self._image if self._image is not None else image)
                 if defer_depth:
                     init.depth_input = x
                 else:

@@ -71,6 +71,24 @@ def test_keyframes_start_from_the_priors(mode, priors):
     assert first.is_keyframe and len(vo.finish().T_world_cam) == len(src)
 
 
+def test_sginit_prepares_each_frame_for_the_networks_once(priors, monkeypatch):
+    """DepthNet takes the input PoseNet's observe() prepared for a keyframe's frame (the same
+    tensor), not a second resize of it; the first keyframe's depth stays DepthNet's of that frame."""
+    src = SyntheticSource("urban", frames=8, seed=7, size=(96, 320))
+    prepared = []
+    prepare = priors.prepare
+    # (a prepared tensor passed back in is taken as it is: count the images)
+    monkeypatch.setattr(priors, "prepare",
+                        lambda images: prepared.append(not isinstance(images, torch.Tensor)) or prepare(images))
+    vo = build_vo(_cfg("sginit"), priors)
+    for f in src:
+        vo.track(f)
+    assert len(vo.keyframes) >= 3 and sum(prepared) == len(src)
+    colour = resize_frame(src[0], vo.size).image
+    expected = priors.inv_depth(colour, size=vo.grid_hw)[0, 0].double().numpy()
+    assert np.allclose(vo.keyframes[0].prior_disp.numpy(), expected, atol=1e-6)
+
+
 def test_posenet_only_chains_every_frame(priors):
     src = SyntheticSource("urban", frames=5, seed=7, size=(96, 320))
     odo = build_vo(_cfg("posenet_only"), priors)
