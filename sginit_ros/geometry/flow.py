@@ -73,7 +73,8 @@ def flow_pair_on_grid(img_a: np.ndarray, img_b: np.ndarray, f_ab: np.ndarray, f_
     against flow b->a (fb_sigma, full-resolution px) and the grey-level error (photo_sigma);
     zero where it leaves image b. Compiled kernels where they give the same numbers (_kernels_apply)."""
     h, w = img_a.shape[:2]
-    if not _kernels_apply((h, w), s) or img_a.ndim != 2 or f_ab.dtype != np.float32 or f_ba.dtype != np.float32:
+    if (not _kernels_apply((h, w), s) or img_a.ndim != 2 or img_a.dtype != np.uint8 or img_b.dtype != np.uint8
+            or f_ab.dtype != np.float32 or f_ba.dtype != np.float32):
         return _flow_pair_on_grid_numpy(img_a, img_b, f_ab, f_ba, fb_sigma, photo_sigma, s)
     xy = full_grid(h, w) + f_ab  # (one 2-channel map for both lookups)
     grey_b = cv2.remap(img_b, xy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -2,7 +2,7 @@
 (geometry/flow.py: flow_pair_on_grid), compiled with numba: the confidence's exponent from the
 forward-backward and grey-level errors, and the confidence-weighted mean flow of each s x s
 block, each one pass over the pixels instead of a dozen image-sized numpy temporaries (a
-quarter of an update-operator look went there). The image lookups stay cv2.remap's.
+fifth of an update-operator look went there). The image lookups stay cv2.remap's.
 
 The numbers are the numpy / OpenCV path's to the last bit (test/geometry/test_flow_kernels.py):
 the same float32 operations in the same order, and cv2.resize INTER_AREA's block mean at an
