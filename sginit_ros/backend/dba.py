@@ -109,21 +109,24 @@ def helper_thread() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(1, thread_name_prefix="ba")
 
 
-def _np(t, copy: bool = False) -> np.ndarray:
-    """A float64 C-contiguous numpy copy-or-view of a tensor or array (always a copy with copy=True)."""
-    a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
-    return np.array(a, dtype=np.float64, order="C") if copy else np.ascontiguousarray(a, dtype=np.float64)
+def _numpy(t) -> np.ndarray:
+    """A tensor's or array's numpy view (on the CPU)."""
+    return t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
+
+
+def _np(t) -> np.ndarray:
+    """A float64 C-contiguous numpy view (or copy) of a tensor or array."""
+    return np.ascontiguousarray(_numpy(t), dtype=np.float64)
 
 
 def _float_np(t) -> np.ndarray:
     """A C-contiguous numpy view (or copy) of a tensor or array, float32 if it is, else float64."""
-    a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
+    a = _numpy(t)
     return np.ascontiguousarray(a, dtype=np.float32 if a.dtype == np.float32 else np.float64)
 
 
 def _index(t) -> np.ndarray:
-    a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
-    return np.ascontiguousarray(a, dtype=np.int64).reshape(-1)
+    return np.ascontiguousarray(_numpy(t), dtype=np.int64).reshape(-1)
 
 
 def se3_exp_np(xi: np.ndarray) -> np.ndarray:

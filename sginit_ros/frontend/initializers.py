@@ -195,7 +195,7 @@ class SGInit(Initializer):
         if self._uses_priors(initialized):
             if self.use_depth:
                 # (with PoseNet, observe() prepared this frame already: the same input for DepthNet)
-                x = self._prev if self.use_pose and self._image is not None and self._prev is not None else \
+                x = self._prev if self.use_pose and self._prev is not None else \
                     self.priors.prepare(self._image if self._image is not None else image)
                 if defer_depth:
                     init.depth_input = x
