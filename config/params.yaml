@@ -62,6 +62,7 @@ vo_node:
       keyframe_photo_error: 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
       two_view_rotation: true  # with a PoseNet pose: its rotation from the essential matrix instead
+      flow_guess_min_px: 0.0  # after a keyframe the motion filter starts from the priors' flow only if this long (BA px)
       # these three act only where DepthNet gave a keyframe its depth (sginit, depth_only, warm-up of sginit_warmup_only);
       # off: together they helped on turns but failed on lowtexture and kitti_seq_a (docs/RESULTS.md, seventh stop)
       warmup_flow_guess: false  # the motion filter starts from the priors' induced flow in the warm-up too

@@ -82,8 +82,7 @@ class FrontendConfig:
     global_ba_iterations: int = 4  # Gauss-Newton iterations per round
     global_ba_reuse_px: float = 0.0  # > 0: round 1 keeps the window's last flow of an edge whose induced flow has
     # moved less than this since (mean, BA px)
-    keyframe_removal_px: float = 0.0  # > 0: DROID's removal of the third-newest keyframe when its neighbours are
-    # closer than twice this (BA-grid px); 0 = never
+    keyframe_removal_px: float = 0.0  # > 0: DROID's drop of the third-newest keyframe within 2x this of both (BA px)
     mapping_schedule: str = "auto"  # pipelined: keyframe k's window optimisation runs on a second thread while
     # the tracker goes on and is written back when keyframe k+1 is made (a fixed schedule: the same poses at any
     # speed that drops no frame); inline: before the next frame (vo_node live: on a background thread); auto: inline
@@ -98,6 +97,7 @@ class FrontendConfig:
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
     two_view_rotation: bool = True  # with a PoseNet pose: its rotation from the essential matrix instead
+    flow_guess_min_px: float = 0.0  # the motion filter starts from the priors' flow where that is this long (BA px)
     # The next four act only where DepthNet gave a keyframe its depth; off: they fail where DepthNet is wrong.
     warmup_flow_guess: bool = False  # the motion filter starts from the priors' induced flow in the warm-up too
     warmup_depth_scale: bool = False  # rescale the warm-up's translations to DepthNet's depth (photometric search)
@@ -207,8 +207,8 @@ class SginitConfig:
         if not (fe.crop_center_y == -1 or 0 <= fe.crop_center_y <= 1):  # also rejects NaN
             raise ConfigError(f"frontend.crop_center_y must be in [0, 1] or -1 (no crop), got {fe.crop_center_y}")
         for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px",
-                     "covariance_flow_sigma_px", "covariance_scale_sigma",
-                     "covariance_heading_sigma"):
+                     "covariance_flow_sigma_px", "covariance_scale_sigma", "covariance_heading_sigma",
+                     "flow_guess_min_px"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
         if not (0 <= fe.scale_anchor_gain <= 1 or fe.scale_anchor_gain == -1):  # also rejects NaN

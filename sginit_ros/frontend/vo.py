@@ -295,11 +295,11 @@ class VisualOdometry:
     def _motion_start(self, last: Keyframe, image: np.ndarray) -> np.ndarray | None:
         """The motion filter's initial flow: its own flow extrapolated, or right after a keyframe
         the flow the priors' motion and depth induce (large motion is not under-read by DIS from
-        zero), or None."""
+        zero), where at least frontend.flow_guess_min_px long, or None."""
         init = self.motion.extrapolated_flow()
         if init is None and (self.graph.initialized or (self.cfg.warmup_flow_guess and last.prior_disp is not None)):
             guess = self.initializer.flow_guess(last, [self.graph.keyframes[k] for k in self.graph.active], self.K_ba)
-            if guess is not None:
+            if guess is not None and np.hypot(guess[..., 0], guess[..., 1]).mean() >= self.cfg.flow_guess_min_px:
                 init = np.ascontiguousarray(upsample_flow(guess, self.s, image.shape[:2]), dtype=np.float32)
         return init
 

@@ -121,6 +121,23 @@ def test_sginit_motion_filter_starts_from_the_prior_induced_flow(priors):
     assert original(history[-1], history, vo.K_ba).shape == (*vo.grid_hw, 2)
 
 
+@pytest.mark.parametrize("min_px", [0.0, 1e3])
+def test_the_motion_filter_starts_from_the_priors_flow_only_where_it_is_long(priors, min_px):
+    src = SyntheticSource("urban", frames=14, seed=7, size=(96, 320))
+    vo = build_vo(from_flat({"frontend.flow_guess_min_px": min_px}, base=_cfg("sginit")), priors)
+    started, original = [], vo.motion.measure
+
+    def measure(key_image, image, init):
+        if vo.initialized and vo.motion.count == 0:  # (the first frame after a keyframe: no own flow yet)
+            started.append(init is not None)
+        return original(key_image, image, init)
+
+    vo.motion.measure = measure
+    for f in src:
+        vo.track(f)
+    assert started and set(started) == {min_px == 0.0}
+
+
 @pytest.mark.parametrize("in_warmup", [False, True])
 def test_warmup_flow_guess_asks_the_priors_before_the_map_is_initialised(priors, in_warmup):
     src = SyntheticSource("urban", frames=6, seed=7, size=(96, 320))
