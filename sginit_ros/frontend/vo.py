@@ -299,7 +299,8 @@ class VisualOdometry:
         init = self.motion.extrapolated_flow()
         if init is None and (self.graph.initialized or (self.cfg.warmup_flow_guess and last.prior_disp is not None)):
             guess = self.initializer.flow_guess(last, [self.graph.keyframes[k] for k in self.graph.active], self.K_ba)
-            if guess is not None and np.hypot(guess[..., 0], guess[..., 1]).mean() >= self.cfg.flow_guess_min_px:
+            min_px = self.cfg.flow_guess_min_px  # (0: any guess, not measured: as before the option)
+            if guess is not None and (min_px == 0 or np.hypot(guess[..., 0], guess[..., 1]).mean() >= min_px):
                 init = np.ascontiguousarray(upsample_flow(guess, self.s, image.shape[:2]), dtype=np.float32)
         return init
 
