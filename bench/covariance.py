@@ -3,10 +3,10 @@
 share of tracked frames whose position error (the online pose, as Odometry publishes it, after a
 Sim(3) alignment of the whole online trajectory to ground truth) lies inside the 2-sigma
 ellipsoid of its covariance (Mahalanobis distance <= 2 in 3-D; a calibrated Gaussian gives
-0.74), for one or more (covariance_flow_sigma_px, covariance_scale_sigma) settings.
+0.74), for one or more settings of the covariance's sigmas (frontend/covariance.py).
 
   .venv/bin/python bench/covariance.py --presets urban fast turns --seeds 1 2 3
-  .venv/bin/python bench/covariance.py --seeds 4 5 6 --sigmas 0.5,0.02 1,0.02 2,0.05
+  .venv/bin/python bench/covariance.py --seeds 4 5 6 --sigmas 1,0.02,0.2 1,0.005,0.2,0.1
 """
 import argparse
 import json
@@ -47,36 +47,35 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--size", default="192x640")
-    ap.add_argument("--sigmas", nargs="+", default=None, metavar="FLOW,SCALE,HEADING",
-                   help="covariance_flow_sigma_px,covariance_scale_sigma,covariance_heading_sigma settings "
-                        "(default: the config's)")
+    ap.add_argument("--sigmas", nargs="+", default=None, metavar="FLOW,SCALE,HEADING[,TURN]",
+                    help="covariance_flow_sigma_px,covariance_scale_sigma,covariance_heading_sigma"
+                         "[,covariance_scale_turn_sigma] settings (default: the config's)")
     args = ap.parse_args()
     h, w = (int(v) for v in args.size.split("x"))
-    defaults = SginitConfig().frontend
-    settings = [tuple(float(v) for v in s.split(",")) for s in args.sigmas] if args.sigmas else \
-        [(defaults.covariance_flow_sigma_px, defaults.covariance_scale_sigma, defaults.covariance_heading_sigma)]
-    if any(len(s) != 3 for s in settings):
-        ap.error("--sigmas takes FLOW,SCALE,HEADING triples")
+    fe = SginitConfig().frontend
+    names = ("covariance_flow_sigma_px", "covariance_scale_sigma", "covariance_heading_sigma",
+             "covariance_scale_turn_sigma")
+    given = args.sigmas or [",".join(f"{getattr(fe, n):g}" for n in names)]
+    settings = [tuple(float(v) for v in s.split(",")) for s in given]
+    if any(len(s) not in (3, 4) for s in settings):
+        ap.error("--sigmas takes FLOW,SCALE,HEADING[,TURN] settings")
+    keys = [",".join(f"{v:g}" for v in s) for s in settings]
     runs = []
     for preset in args.presets:
         for seed in args.seeds:
             src = SyntheticSource(preset, frames=args.frames, seed=seed, size=(h, w))
             frames = list(src)
             row = {"drive": f"{preset}/{seed}"}
-            for flow, scale, heading in settings:
-                cfg = from_flat({"frontend.image_height": h, "frontend.image_width": w,
-                                 "frontend.covariance_flow_sigma_px": flow, "frontend.covariance_scale_sigma": scale,
-                                 "frontend.covariance_heading_sigma": heading}, base=SginitConfig())
-                vo = build_vo(cfg)
+            for key, values in zip(keys, settings):
+                flat = {"frontend.image_height": h, "frontend.image_width": w}
+                flat.update({f"frontend.{n}": v for n, v in zip(names, values)})
+                vo = build_vo(from_flat(flat, base=SginitConfig()))
                 results = [vo.track(f) for f in frames]
-                row[f"{flow:g},{scale:g},{heading:g}"] = coverage(results, src.gt_poses)
+                row[key] = coverage(results, src.gt_poses)
             runs.append(row)
             print(json.dumps(row), flush=True)
-    summary = {}
-    for flow, scale, heading in settings:
-        key = f"{flow:g},{scale:g},{heading:g}"
-        summary[key] = {p: statistics.median(r[key]["inside_2sigma"] for r in runs if r["drive"].startswith(p + "/"))
-                        for p in args.presets}
+    summary = {key: {p: statistics.median(r[key]["inside_2sigma"] for r in runs if r["drive"].startswith(p + "/"))
+                     for p in args.presets} for key in keys}
     print(json.dumps({"machine": machine_summary(), "frames": args.frames, "size": args.size,
                       "inside_2sigma_median_by_preset": summary, "runs": runs}, indent=2))
 

@@ -71,8 +71,9 @@ vo_node:
       depth_scale_weight: 0.0  # beta of the DBA's depth-scale prior: holds each keyframe's depth at the priors' scale (0 = off)
       scale_anchor_gain: -1.0  # 0-1: each window BA's map is rescaled by this power of its scale drift against DepthNet's (0 = off; -1 = auto: 0.05 for sginit, else 0)
       covariance_flow_sigma_px: 1.0  # flow noise per unit confidence (BA px): scales the pose covariance
-      covariance_scale_sigma: 0.02   # relative scale uncertainty of each keyframe step
-      covariance_heading_sigma: 0.2  # heading uncertainty of each keyframe step per radian it turns
+      covariance_scale_sigma: 0.002  # relative scale change of each keyframe step, kept from then on (a random walk)
+      covariance_scale_turn_sigma: 0.4  # and more of it per radian the step turns
+      covariance_heading_sigma: 0.1  # heading uncertainty of each keyframe step per radian it turns
     init:
       mode: default          # default | default_cv | sginit | sginit_warmup_only | depth_only | pose_only | posenet_only
       priors_path: ''        # priors checkpoint (priors modes; empty: the shipped one)

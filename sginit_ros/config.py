@@ -106,10 +106,10 @@ class FrontendConfig:
     # warm-up's ratio to DepthNet, not its shape (0 = off)
     scale_anchor_gain: float = -1.0  # -1 = auto (the init mode's); 0-1: after each window BA, rescale the window by
     # this power of its scale drift against DepthNet (backend/scale.py)
-    covariance_flow_sigma_px: float = 1.0  # the flow's noise per unit confidence (BA-grid px): scales the
-    # BA's inverse information into the published pose covariance (frontend/covariance.py)
-    covariance_scale_sigma: float = 0.02  # a keyframe step's relative scale uncertainty, added along the step
-    covariance_heading_sigma: float = 0.2  # a keyframe step's heading uncertainty per radian it turns
+    covariance_flow_sigma_px: float = 1.0  # the flow's noise per unit confidence (BA px) (frontend/covariance.py)
+    covariance_scale_sigma: float = 0.002  # a keyframe step's relative scale change, kept by the map from then on
+    covariance_scale_turn_sigma: float = 0.4  # and more of it per radian the step turns (views turn over)
+    covariance_heading_sigma: float = 0.1  # a keyframe step's heading uncertainty per radian it turns
 
 
 DIS_PRESETS = ("ultrafast", "fast", "medium")
@@ -207,8 +207,8 @@ class SginitConfig:
         if not (fe.crop_center_y == -1 or 0 <= fe.crop_center_y <= 1):  # also rejects NaN
             raise ConfigError(f"frontend.crop_center_y must be in [0, 1] or -1 (no crop), got {fe.crop_center_y}")
         for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px",
-                     "covariance_flow_sigma_px", "covariance_scale_sigma", "covariance_heading_sigma",
-                     "flow_guess_min_px"):
+                     "covariance_flow_sigma_px", "covariance_scale_sigma", "covariance_scale_turn_sigma",
+                     "covariance_heading_sigma", "flow_guess_min_px"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
         if not (0 <= fe.scale_anchor_gain <= 1 or fe.scale_anchor_gain == -1):  # also rejects NaN

@@ -260,23 +260,29 @@ class Mapper:
     def _assign_covariances(self, job: MappingJob, result: MappingResult) -> None:
         """The keyframes optimised for the first time get their covariance (frontend/covariance.py):
         their predecessor's, plus their own relative one from the window's information, plus the
-        step's scale and heading drift."""
+        step's heading drift, and the scale walk one step on (the step's own scale drift is in
+        cov_step, which the twist takes)."""
         g, cfg = self.graph, self.cfg
         info = result.report.pose_information if result.report is not None else None
         slot = {int(n): m for m, n in enumerate(result.report.free)} if info is not None else {}
-        prev = None
+        prev = None  # (cov_world, scale_walk, T) of the keyframe before
         for n, k in enumerate(job.ids):
             kf = g.keyframes[k]
             T = g.world_pose(kf)
             if kf.cov_world is None:
                 rel = covariance.block_covariance(info, slot[n], cfg.covariance_flow_sigma_px) if n in slot \
                     else np.zeros((6, 6))  # (a gauge pose: the map is defined from it)
-                kf.cov_step = covariance.camera_to_world(T, rel) + (
-                    np.zeros((6, 6)) if prev is None else
-                    covariance.step_scale_covariance(prev[1][:3, 3], T[:3, 3], cfg.covariance_scale_sigma)
-                    + covariance.step_heading_covariance(prev[1], T, cfg.covariance_heading_sigma))
-                kf.cov_world = kf.cov_step + (np.zeros((6, 6)) if prev is None else prev[0])
-            prev = (kf.cov_world, T)
+                own = covariance.camera_to_world(T, rel)
+                if prev is None:
+                    kf.cov_step, kf.cov_world, kf.scale_walk = own, own, covariance.ScaleWalk()
+                else:
+                    own = own + covariance.step_heading_covariance(prev[2], T, cfg.covariance_heading_sigma)
+                    sigma = covariance.step_scale_sigma(prev[2], T, cfg.covariance_scale_sigma,
+                                                        cfg.covariance_scale_turn_sigma)
+                    kf.cov_step = own + covariance.ScaleWalk().after_step(prev[2][:3, 3], sigma).covariance(T[:3, 3])
+                    kf.cov_world = own + prev[0]
+                    kf.scale_walk = prev[1].after_step(prev[2][:3, 3], sigma)
+            prev = (kf.cov_world, kf.scale_walk, T)
 
     # ------------------------------------------------------------------ the priors' stacks
     def _prior_stack(self, ids: list[int]) -> torch.Tensor | None:

@@ -4,8 +4,12 @@ The BA's pose system (the Schur complement over depths, gauge poses left out) is
 information the flows give on the free poses, in units of one unit-weight flow residual.
 A new keyframe's relative covariance is its block's inverse (the others held: its uncertainty
 against the keyframes it is tied to) times flow_sigma_px^2, the flow's noise per unit weight.
-A monocular map's scale also drifts, which the window's flows barely see: each step adds
-scale_sigma (relative) of its length along its direction; and its heading drifts where it turns,
+A monocular map's scale also drifts, which the window's flows barely see, and it keeps what it
+drifted to: each keyframe step rescales everything after it about the step's start by a relative
+scale_sigma, and turn_sigma more per radian the step turns (where the view turns over, the scale
+rests on points just seen). That is a random walk of
+the map's scale (`ScaleWalk`): a pose's position error from it grows with its lever arm to every
+step's start, faster than the path's length. And the map's heading drifts where it turns,
 which the window's flows see no better: each step adds heading_sigma of its rotation angle, as a
 rotation about the new camera (every later pose carries it, with the lever arm of the path since).
 Keyframe covariances accumulate
@@ -16,6 +20,8 @@ Conventions: covariances here are of a left perturbation of T_world_cam in the w
 frame, tangent (tau, phi), map units. ROS wants the pose's position in the parent frame and
 its rotation about the parent's fixed axes (REP 103/105): `ros_pose_covariance`."""
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -51,19 +57,43 @@ def camera_to_world(T_world_cam: np.ndarray, cov_cam: np.ndarray) -> np.ndarray:
     return A @ cov_cam @ A.T
 
 
-def step_scale_covariance(t_from: np.ndarray, t_to: np.ndarray, scale_sigma: float) -> np.ndarray:
-    """The scale drift of one step: scale_sigma of its length, along it (world frame)."""
-    d = np.asarray(t_to, dtype=np.float64) - np.asarray(t_from, dtype=np.float64)
-    out = np.zeros((6, 6))
-    out[:3, :3] = scale_sigma ** 2 * np.outer(d, d)
-    return out
+@dataclass(frozen=True)
+class ScaleWalk:
+    """The map's scale random walk up to a keyframe: the start points c of the keyframe steps before
+    it, each a centre about which the map's scale changed by a relative sigma for all that follows.
+    Kept as sigma^2-weighted moments, so any pose p gets sum sigma^2 (p - c)(p - c)^T in O(1)."""
+    weight: float = 0.0  # sum of sigma^2
+    total: np.ndarray = field(default_factory=lambda: np.zeros(3))  # sum of sigma^2 c
+    outer: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # sum of sigma^2 c c^T
+
+    def after_step(self, start: np.ndarray, sigma: float) -> "ScaleWalk":
+        c, v = np.asarray(start, dtype=np.float64), sigma * sigma
+        return ScaleWalk(self.weight + v, self.total + v * c, self.outer + v * np.outer(c, c))
+
+    def covariance(self, position: np.ndarray) -> np.ndarray:
+        """6x6 world-frame covariance of a pose at `position` from the walk: a rescale by eps about c
+        moves it by eps (p - c) and turns nothing."""
+        p = np.asarray(position, dtype=np.float64)
+        pc = np.outer(p, self.total)
+        out = np.zeros((6, 6))
+        out[:3, :3] = self.weight * np.outer(p, p) - pc - pc.T + self.outer
+        return out
+
+
+def step_scale_sigma(T_from: np.ndarray, T_to: np.ndarray, scale_sigma: float, turn_sigma: float) -> float:
+    """A keyframe step's relative scale change: scale_sigma, and turn_sigma per radian it turns."""
+    return scale_sigma + turn_sigma * rotation_angle(T_from, T_to)
+
+
+def rotation_angle(T_from: np.ndarray, T_to: np.ndarray) -> float:
+    R = T_from[:3, :3].T @ T_to[:3, :3]
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def step_heading_covariance(T_from: np.ndarray, T_to: np.ndarray, heading_sigma: float) -> np.ndarray:
     """The rotation drift of one step: heading_sigma of its rotation angle, about T_to's camera centre
     (a world-frame left perturbation (p x phi, phi), which leaves T_to's own position unmoved)."""
-    R = T_from[:3, :3].T @ T_to[:3, :3]
-    angle = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle(T_from, T_to)
     J = np.vstack([_skew(T_to[:3, 3]), np.eye(3)])
     return (heading_sigma * angle) ** 2 * J @ J.T
 

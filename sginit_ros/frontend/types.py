@@ -9,6 +9,8 @@ from typing import Callable, Protocol
 import numpy as np
 import torch
 
+from sginit_ros.frontend.covariance import ScaleWalk
+
 
 class Status(str, Enum):
     INITIALIZING = "initializing"
@@ -51,8 +53,10 @@ class Keyframe:
     prior_disp: torch.Tensor | None = None  # DepthNet's own inverse depth (priors' scale)
     prior_step: float | None = None  # PoseNet's step from the previous keyframe (priors' scale)
     depth_input: torch.Tensor | None = None  # DepthNet's input, until the mapper runs it (background mode)
-    cov_world: np.ndarray | None = None  # 6x6 covariance of T_world_cam, once its first optimisation gave one
-    cov_step: np.ndarray | None = None  # the part of it this keyframe's step added
+    cov_world: np.ndarray | None = None  # 6x6 covariance of T_world_cam, once its first optimisation gave
+    # one, but for the scale walk's part (scale_walk.covariance at its position: frontend/covariance.py)
+    cov_step: np.ndarray | None = None  # the part of it this keyframe's step added (its scale drift too)
+    scale_walk: ScaleWalk | None = None
 
 
 class Odometry(Protocol):

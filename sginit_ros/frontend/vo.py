@@ -305,8 +305,7 @@ class VisualOdometry:
         return init
 
     def _frame_pose(self, last: Keyframe, image, flow, check) -> tuple[np.ndarray, tuple]:
-        return frame_pose(self.graph, self.motion, self.K_ba, self.cfg.covariance_flow_sigma_px, last, image,
-                          flow, check)
+        return frame_pose(self.graph, self.motion, self.K_ba, self.cfg, last, image, flow, check)
 
     def _add_keyframe(self, frame: Frame, image: np.ndarray, motion: Motion | None = None) -> Keyframe:
         graph = self.graph
@@ -344,5 +343,6 @@ class VisualOdometry:
 
     def _keyframe_result(self, frame, kf: Keyframe, notes) -> TrackResult:
         pose = self._last_pose = self.graph.world_pose(kf)
+        cov = None if kf.cov_world is None else kf.cov_world + kf.scale_walk.covariance(pose[:3, 3])
         return TrackResult(frame.index, frame.stamp_ns, pose, True, self._status(notes),
-                           kf.disp.numpy().astype(np.float32), notes, kf.cov_world, kf.cov_step)
+                           kf.disp.numpy().astype(np.float32), notes, cov, kf.cov_step)

@@ -32,6 +32,8 @@ def test_tracked_frames_carry_a_covariance_that_follows_the_estimate(run):
     traces = [float(np.trace(k.cov_world[:3, :3])) for k in kf]
     assert len(kf) >= 8 and all(b >= a - 1e-15 for a, b in zip(traces, traces[1:]))  # dead reckoning grows
     assert traces[-1] > traces[len(traces) // 2] > 0
+    # the scale walk: every step since the first keyframe's, weighed by its sigma
+    assert kf[-1].scale_walk.weight >= (len(kf) - 1) * vo.cfg.covariance_scale_sigma ** 2 > 0
     # a frame's own part is the smaller one: it rides on its keyframe's
     r = tracked[-1]
     assert np.trace(r.relative_covariance) < np.trace(r.covariance)
@@ -67,6 +69,13 @@ def test_parent_frame_conversion_matches_perturbed_poses():
     assert off(C) > 0.3  # (the lever arm matters here)
 
 
+def test_a_turning_step_drifts_more_in_scale():
+    T = np.eye(4)
+    turned = se3_exp(torch.tensor([0.0, 0, 1, 0, 0.1, 0], dtype=torch.float64)).numpy()
+    assert cov.step_scale_sigma(T, T, 0.002, 0.2) == pytest.approx(0.002)
+    assert cov.step_scale_sigma(T, turned, 0.002, 0.2) == pytest.approx(0.002 + 0.2 * 0.1)
+
+
 def test_heading_drift_turns_about_the_new_camera_and_carries_later_poses_by_their_lever_arm():
     def pose(yaw_deg, x, z):
         T = np.eye(4)
@@ -85,3 +94,23 @@ def test_heading_drift_turns_about_the_new_camera_and_carries_later_poses_by_the
     pos = cov.ros_pose_covariance(later, C)[:3, :3]
     expected = sigma ** 2 * (np.dot(arm, arm) * np.eye(3) - np.outer(arm, arm))  # var of phi x arm
     assert np.allclose(pos, expected)
+
+
+def test_scale_walk_matches_a_path_whose_scale_drifts_and_keeps_it():
+    """Each step's scale changes by eps for the rest of the path (1 + eps products, sampled): the
+    last position's spread is what ScaleWalk says, and it outgrows the steps' own drift."""
+    rng = np.random.default_rng(1)
+    path = np.cumsum(rng.standard_normal((12, 3)) * [1.0, 0.1, 1.0] + [0.0, 0.0, 2.0], axis=0)
+    sigma = 0.02
+    eps = rng.standard_normal((20000, len(path) - 1)) * sigma
+    scale = np.cumprod(1 + eps, axis=1)  # the map's scale during each step
+    drifted = path[0] + np.einsum("ns,sd->nd", scale, np.diff(path, axis=0))
+    empirical = np.cov((drifted - path[-1]).T)
+    walk = cov.ScaleWalk()
+    for start in path[:-1]:
+        walk = walk.after_step(start, sigma)
+    C = walk.covariance(path[-1])
+    assert np.allclose(C[3:], 0) and np.allclose(C[:, 3:], 0)  # it turns nothing
+    assert np.linalg.norm(C[:3, :3] - empirical) / np.linalg.norm(empirical) < 0.03
+    steps_alone = sum(cov.ScaleWalk().after_step(a, sigma).covariance(b) for a, b in zip(path[:-1], path[1:]))
+    assert np.trace(C) > 3 * np.trace(steps_alone)
