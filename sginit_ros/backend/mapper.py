@@ -273,15 +273,17 @@ class Mapper:
                 rel = covariance.block_covariance(info, slot[n], cfg.covariance_flow_sigma_px) if n in slot \
                     else np.zeros((6, 6))  # (a gauge pose: the map is defined from it)
                 own = covariance.camera_to_world(T, rel)
+                # (cov_world last: the tracking thread reads the rest once it is set)
                 if prev is None:
-                    kf.cov_step, kf.cov_world, kf.scale_walk = own, own, covariance.ScaleWalk()
+                    kf.scale_walk, kf.cov_step = covariance.ScaleWalk(), own
+                    kf.cov_world = own
                 else:
                     own = own + covariance.step_heading_covariance(prev[2], T, cfg.covariance_heading_sigma)
                     sigma = covariance.step_scale_sigma(prev[2], T, cfg.covariance_scale_sigma,
                                                         cfg.covariance_scale_turn_sigma)
+                    kf.scale_walk = prev[1].after_step(prev[2][:3, 3], sigma)
                     kf.cov_step = own + covariance.ScaleWalk().after_step(prev[2][:3, 3], sigma).covariance(T[:3, 3])
                     kf.cov_world = own + prev[0]
-                    kf.scale_walk = prev[1].after_step(prev[2][:3, 3], sigma)
             prev = (kf.cov_world, kf.scale_walk, T)
 
     # ------------------------------------------------------------------ the priors' stacks
