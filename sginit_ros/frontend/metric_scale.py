@@ -8,7 +8,7 @@ camera's down axis (optical frame: y down) so that walls and cars are not taken 
 
 The map's near road is too far (it leaves the image by the next keyframe and is measured only
 through a large backward flow, which DIS reads short), so the depth plane alone overstates the
-height by 5-20%. Where a keyframe still holds its image, the plane's height and pitch are refined
+height by 5-20%. Where a keyframe still holds its image, the plane's height, pitch and roll are refined
 photometrically: the road ahead of the camera, warped into the previous keyframe (where it is
 further away and still in view) through the plane's homography, must match that image."""
 from __future__ import annotations
@@ -30,6 +30,7 @@ MIN_PIXELS = 200
 MAX_PIXELS = 8000  # textured pixels used at most (an even subsample): the cost per keyframe stays bounded
 HEIGHT_FACTORS = np.geomspace(0.6, 1.6, 35)  # around the depth plane's height
 PITCH_OFFSETS_DEG = np.arange(-4.0, 4.01, 1.0)  # the depth plane's tilt is off by a few degrees too
+ROLL_OFFSETS_DEG = (-2.0, 0.0, 2.0)  # and its roll (a cambered road, the camera's mount)
 MIN_REFINED = 10  # fewer refined keyframes than this: the depth planes' median is kept
 MAX_REFINED = 60  # keyframe pairs refined at most (evenly spread): a long run's cost stays bounded
 
@@ -96,16 +97,20 @@ def camera_height(points: np.ndarray, rng: np.random.Generator) -> float | None:
     return None if plane is None else plane[1]
 
 
-def _pitched(normal: np.ndarray, degrees: float) -> np.ndarray:
-    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) @ normal
+def _tilted(normal: np.ndarray, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """The normal turned about the camera's x axis (pitch), then its optical axis (roll)."""
+    c, s = np.cos(np.radians(pitch_deg)), np.sin(np.radians(pitch_deg))
+    pitched = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) @ normal
+    c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pitched
 
 
 def refined_height(image: np.ndarray, G: np.ndarray, earlier_image: np.ndarray, earlier_G: np.ndarray,
                    K: np.ndarray, normal: np.ndarray, height: float) -> float | None:
     """The plane's height (map units) whose homography best maps the lane ahead in `image` onto
-    `earlier_image` (median grey-level error over textured pixels), searched over HEIGHT_FACTORS and
-    PITCH_OFFSETS_DEG around the depth plane (normal, height); None where too few pixels land."""
+    `earlier_image` (median grey-level error over textured pixels), searched over HEIGHT_FACTORS,
+    PITCH_OFFSETS_DEG and ROLL_OFFSETS_DEG around the depth plane (normal, height); None where too
+    few pixels land."""
     h, w = image.shape[:2]
     grey = image.astype(np.float32)
     r0, c0, c1 = int(h * (1 - LOWER_SHARE)), int(w * (0.5 - CENTRE_SHARE / 2)), int(w * (0.5 + CENTRE_SHARE / 2))
@@ -123,8 +128,9 @@ def refined_height(image: np.ndarray, G: np.ndarray, earlier_image: np.ndarray, 
     target = earlier_image.astype(np.float32)
 
     best_error, best_height = np.inf, None
-    for pitch in PITCH_OFFSETS_DEG:  # (every factor at once: the projection is affine in the height)
-        along = rays @ _pitched(normal, pitch)
+    tilts = [(pitch, roll) for roll in ROLL_OFFSETS_DEG for pitch in PITCH_OFFSETS_DEG]
+    for pitch, roll in tilts:  # (every factor at once: the projection is affine in the height)
+        along = rays @ _tilted(normal, pitch, roll)
         ahead = along > 1e-3
         A = (rays * (height / np.where(ahead, along, 1.0))[:, None]) @ KR.T
         f = HEIGHT_FACTORS[:, None]  # (factors, pixels) below

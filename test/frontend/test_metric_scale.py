@@ -112,3 +112,24 @@ def test_run_with_the_camera_height_writes_metres(tmp_path, capsys):
     assert metric["metric_scale"]["refined_keyframes"] >= MIN_REFINED
     # in metres: the Sim(3) alignment to the metric ground truth needs (about) no scale
     assert abs(metric["metrics"]["sim3_scale"] - 1) < 0.05, metric
+
+
+def test_the_images_correct_a_road_plane_rolled(drive, monkeypatch):
+    """A depth plane rolled by 2 degrees (the map's road tilts left-right, as on a cambered road):
+    the refinement's roll search finds the height, which the pitch search alone misses."""
+    import sginit_ros.frontend.metric_scale as ms
+
+    src = SyntheticSource("urban", frames=MIN_REFINED + 2, seed=4, size=(192, 640))
+    views = []
+    for i in range(len(src)):
+        inv, K_ba = _ba_grid(src, i, scale=7.0, size=(192, 640))
+        rows = slice(int(round(inv.shape[0] * 0.6)), None)
+        u = np.arange(inv.shape[1])[None, :]
+        inv[rows] += np.sin(np.radians(2.0)) * (u - K_ba[2]) / K_ba[0] / (7.0 * CAMERA_HEIGHT)
+        G = np.linalg.inv(src.gt_poses[i])
+        G[:3, 3] *= 7.0
+        views.append(RoadView(inv, cv2.cvtColor(src[i].image, cv2.COLOR_RGB2GRAY), G))
+    found = metric_scale(views, K_ba, CAMERA_HEIGHT, K=src[0].K)["metres_per_map_unit"] * 7.0
+    monkeypatch.setattr(ms, "ROLL_OFFSETS_DEG", (0.0,))
+    pitch_only = metric_scale(views, K_ba, CAMERA_HEIGHT, K=src[0].K)["metres_per_map_unit"] * 7.0
+    assert abs(found - 1.0) < 0.02 and abs(pitch_only - 1.0) > 0.04  # (0.992 and 0.918 when written)
