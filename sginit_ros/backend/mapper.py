@@ -282,7 +282,7 @@ class Mapper:
                     sigma = covariance.step_scale_sigma(prev[2], T, cfg.covariance_scale_sigma,
                                                         cfg.covariance_scale_turn_sigma)
                     kf.scale_walk = prev[1].after_step(prev[2][:3, 3], sigma)
-                    kf.cov_step = own + covariance.ScaleWalk().after_step(prev[2][:3, 3], sigma).covariance(T[:3, 3])
+                    kf.cov_step = own + covariance.step_scale_covariance(prev[2][:3, 3], T[:3, 3], sigma)
                     kf.cov_world = own + prev[0]
             prev = (kf.cov_world, kf.scale_walk, T)
 

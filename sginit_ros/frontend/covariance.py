@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sginit_ros.eval.pose_metrics import rotation_angle_deg
+
 UNCERTAIN_VAR = 1e3  # what a pose without information gets (initialising, lost)
 
 
@@ -85,9 +87,14 @@ def step_scale_sigma(T_from: np.ndarray, T_to: np.ndarray, scale_sigma: float, t
     return scale_sigma + turn_sigma * rotation_angle(T_from, T_to)
 
 
+def step_scale_covariance(t_from: np.ndarray, t_to: np.ndarray, sigma: float) -> np.ndarray:
+    """A step's own scale drift (a walk of that one step): sigma of its length, along it."""
+    return ScaleWalk().after_step(t_from, sigma).covariance(t_to)
+
+
 def rotation_angle(T_from: np.ndarray, T_to: np.ndarray) -> float:
-    R = T_from[:3, :3].T @ T_to[:3, :3]
-    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    """The step's rotation angle, radians."""
+    return float(np.radians(rotation_angle_deg(T_from[:3, :3].T @ T_to[:3, :3])))
 
 
 def step_heading_covariance(T_from: np.ndarray, T_to: np.ndarray, heading_sigma: float) -> np.ndarray:

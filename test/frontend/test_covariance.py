@@ -112,5 +112,5 @@ def test_scale_walk_matches_a_path_whose_scale_drifts_and_keeps_it():
     C = walk.covariance(path[-1])
     assert np.allclose(C[3:], 0) and np.allclose(C[:, 3:], 0)  # it turns nothing
     assert np.linalg.norm(C[:3, :3] - empirical) / np.linalg.norm(empirical) < 0.03
-    steps_alone = sum(cov.ScaleWalk().after_step(a, sigma).covariance(b) for a, b in zip(path[:-1], path[1:]))
+    steps_alone = sum(cov.step_scale_covariance(a, b, sigma) for a, b in zip(path[:-1], path[1:]))
     assert np.trace(C) > 3 * np.trace(steps_alone)

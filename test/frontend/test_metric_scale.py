@@ -114,7 +114,7 @@ def test_run_with_the_camera_height_writes_metres(tmp_path, capsys):
     assert abs(metric["metrics"]["sim3_scale"] - 1) < 0.05, metric
 
 
-def test_the_images_correct_a_road_plane_rolled(drive, monkeypatch):
+def test_the_images_correct_a_road_plane_rolled(monkeypatch):
     """A depth plane rolled by 2 degrees (the map's road tilts left-right, as on a cambered road):
     the refinement's roll search finds the height, which the pitch search alone misses."""
     import sginit_ros.frontend.metric_scale as ms
