@@ -63,10 +63,10 @@ vo_node:
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
       two_view_rotation: true  # with a PoseNet pose: its rotation from the essential matrix instead
       flow_guess_min_px: 0.0  # after a keyframe the motion filter starts from the priors' flow only if this long (BA px)
-      # these three act only where DepthNet gave a keyframe its depth (sginit, depth_only, warm-up of sginit_warmup_only);
-      # off: together they helped on turns but failed on lowtexture and kitti_seq_a (docs/RESULTS.md, seventh stop)
+      # these four act only where DepthNet gave a keyframe its depth (sginit, depth_only, warm-up of sginit_warmup_only);
+      # off: they failed on lowtexture and kitti_seq_a, or on urban drives not chosen on (docs/RESULTS.md)
       warmup_flow_guess: false  # the motion filter starts from the priors' induced flow in the warm-up too
-      warmup_depth_scale: false  # rescale the warm-up's translations to DepthNet's depth (photometric step-length search)
+      warmup_depth_scale: false  # the warm-up's steps searched to DepthNet's scale (photometric), whose ratio the anchor holds
       depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (0 = off)
       depth_scale_weight: 0.0  # beta of the DBA's depth-scale prior: holds each keyframe's depth at the priors' scale (0 = off)
       scale_anchor_gain: -1.0  # 0-1: each window BA's map is rescaled by this power of its scale drift against DepthNet's (0 = off; -1 = auto: 0.05 for sginit, else 0)

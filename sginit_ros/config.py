@@ -100,7 +100,7 @@ class FrontendConfig:
     flow_guess_min_px: float = 0.0  # the motion filter starts from the priors' flow where that is this long (BA px)
     # The next four act only where DepthNet gave a keyframe its depth; off: they fail where DepthNet is wrong.
     warmup_flow_guess: bool = False  # the motion filter starts from the priors' induced flow in the warm-up too
-    warmup_depth_scale: bool = False  # rescale the warm-up's translations to DepthNet's depth (photometric search)
+    warmup_depth_scale: bool = False  # the warm-up's steps searched to DepthNet's scale (photometric), held by the anchor
     depth_prior_weight: float = 0.0  # alpha of a DBA residual pulling inverse depth towards DepthNet's (0 = off)
     depth_scale_weight: float = 0.0  # beta of the DBA's depth-scale prior: each keyframe's scale held at the
     # warm-up's ratio to DepthNet, not its shape (0 = off)

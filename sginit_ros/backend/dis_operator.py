@@ -72,8 +72,10 @@ class DisFlowOperator:
         """targets()' first look at edges of a graph not optimised yet (a warm-up being collected,
         while the mapper would idle), kept aside: the next targets() call takes each as its own
         first look where the estimate still induces exactly the same flow on the edge (so the
-        result is the same to the last bit), and drops the others."""
-        todo = [e for e, key in enumerate(edges) if key not in self._cache and key not in self._ahead]
+        result is the same to the last bit), and drops the others. An edge already looked at from
+        another start is looked at again."""
+        todo = [e for e, key in enumerate(edges) if key not in self._cache and not (
+            key in self._ahead and np.array_equal(self._ahead[key][0], induced[e]))]
         E, (h, w) = len(edges), induced.shape[1:3]
         targets, weights = np.zeros((E, h, w, 2), np.float32), np.zeros((E, h, w, 2), np.float32)
         self._measure(images, edges, induced, todo, targets, weights, hint, store=self._ahead)

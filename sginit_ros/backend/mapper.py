@@ -13,7 +13,7 @@ import torch
 
 from sginit_ros.backend.ba_round import ba_round
 from sginit_ros.backend.dba import BAParams, BAReport, induced_flow_of_edges
-from sginit_ros.backend.scale import ScaleKeeper, observed_prior_scale
+from sginit_ros.backend.scale import ScaleKeeper, observed_prior_scale, rescaled_steps
 from sginit_ros.config import FrontendConfig
 from sginit_ros.frontend import covariance
 from sginit_ros.frontend.initializers import Initializer
@@ -60,7 +60,8 @@ class Mapper:
         self.scale, self._lock, self.grid_hw = scale, lock, grid_hw
         self._mapped = threading.Condition(lock)  # notified when a run is written back or fails
         self.failed = False  # a run raised: nothing will clear its backlog (the caller resets)
-        self._looked_ahead: set[tuple[int, int]] = set()  # warm-up edges look_ahead measured
+        self._looked_ahead: dict[tuple[int, int], float | None] = {}  # warm-up edges look_ahead measured: the
+        # step factor of their start
         self.ba_params = BAParams(iterations=cfg.ba_iterations, prior_weight=cfg.depth_prior_weight,
                                   scale_weight=cfg.depth_scale_weight, huber_px=cfg.huber_px,
                                   threads=cfg.flow_threads)  # (the update operator's threads are idle during BA)
@@ -84,16 +85,11 @@ class Mapper:
         g = self.graph
         if g.initialized or self.has_work:
             return False
-        return self._depth_deferred() or bool(self._edges_to_look_at())
+        return self._depth_deferred() or (hasattr(self.operator, "look_ahead") and
+                                          any(e not in self._looked_ahead for e in g.warmup_edges()))
 
     def _depth_deferred(self) -> bool:
         return any(self.graph.keyframes[k].depth_input is not None for k in self.graph.active)
-
-    def _edges_to_look_at(self) -> list[tuple[int, int]]:
-        """The warm-up edges among the keyframes collected so far that look_ahead has not measured."""
-        if not hasattr(self.operator, "look_ahead"):
-            return []
-        return [e for e in self.graph.warmup_edges() if e not in self._looked_ahead]
 
     def wait_for_backlog(self, max_lag: int, timeout: float) -> bool:
         """Under the state lock (released while waiting): until at most max_lag keyframes are in the
@@ -138,21 +134,27 @@ class Mapper:
         keyframes so far, from the start their poses and depths induce now, taken ahead by the
         operator (run_depth_priors first). The round takes each whose start is still exactly the
         same, so the warm-up's result does not change, and the optimisation the frames arriving
-        meanwhile wait for is shorter."""
+        meanwhile wait for is shorter. With frontend.warmup_depth_scale the start has the steps
+        searched so far rescaled by their median factor (an edge is looked at again when it moves):
+        where that is the warm-up's factor, the looks are its round's."""
         g = self.graph
         with self._lock:
             # (a DepthNet still deferred was queued after run_depth_priors: the next call)
-            if g.initialized or self.has_work or self._depth_deferred():
+            if g.initialized or self.has_work or self._depth_deferred() or not hasattr(self.operator, "look_ahead"):
                 return
-            edges = self._edges_to_look_at()
-            if not edges:
-                return
-            ids = sorted({k for e in edges for k in e})
-            G = torch.stack([g.keyframes[k].G for k in ids])
-            disp = torch.stack([g.keyframes[k].disp for k in ids])
-            images = {k: g.keyframes[k].image for k in ids}
-            generation = g.generation
-            self._looked_ahead.update(edges)
+            kfs, generation = [g.keyframes[k] for k in g.active], g.generation
+            warmup_edges = g.warmup_edges()
+        # (outside the lock: until the warm-up's BA, which waits for this, nothing here changes)
+        factor = self.scale.warmup_factor(kfs, K_ba, self.cfg.ba_downsample) if self.cfg.warmup_depth_scale else None
+        start = dict(zip((kf.id for kf in kfs), rescaled_steps(kfs, factor) if factor is not None else
+                         [kf.G for kf in kfs]))
+        edges = [e for e in warmup_edges if e not in self._looked_ahead or self._looked_ahead[e] != factor]
+        if not edges:
+            return
+        ids = sorted({k for e in edges for k in e})
+        G = torch.stack([start[k] for k in ids])
+        disp = torch.stack([g.keyframes[k].disp for k in ids])
+        images = {k: g.keyframes[k].image for k in ids}
         pos = {k: n for n, k in enumerate(ids)}
         induced = induced_flow_of_edges(G, disp, K_ba, torch.tensor([pos[i] for i, _ in edges]),
                                         torch.tensor([pos[j] for _, j in edges]))
@@ -161,6 +163,8 @@ class Mapper:
         with self._lock:
             if generation != g.generation:
                 self._looked_ahead.clear()  # (a new session meanwhile: its ids are new)
+            else:
+                self._looked_ahead.update(dict.fromkeys(edges, factor))
 
     # ------------------------------------------------------------------ plan / optimise / apply
     def plan(self, K_ba: torch.Tensor) -> MappingJob | None:
@@ -191,15 +195,15 @@ class Mapper:
         # The two oldest poses stay fixed: they set the gauge and carry the scale forward
         # (the warm-up fixes only the first).
         fixed_ids = {ids[0]} if warmup else set(ids[:2])
+        sets_anchor = self.scale.sets_anchor(ids, warmup)
         return MappingJob(
             warmup=warmup, generation=g.generation, ids=ids, edges=edges,
             rounds=self.cfg.init_iterations if warmup else self.cfg.update_iterations,
             fixed=torch.tensor([k in fixed_ids for k in ids]),
             G=torch.stack([g.keyframes[k].G for k in ids]), disp=torch.stack([g.keyframes[k].disp for k in ids]),
             images={k: g.keyframes[k].image for k in ids}, K_ba=K_ba, prior=self._prior_stack(ids),
-            scale_prior=self._scale_prior_stack(ids), depthnet=self._depthnet_stack(ids, warmup),
-            scale_target=None if warmup else self.scale.anchor_scale,
-            sets_anchor=not warmup and self.scale.sets_anchor(ids))
+            scale_prior=self._scale_prior_stack(ids), depthnet=self._depthnet_stack(ids, warmup, sets_anchor),
+            scale_target=None if warmup else self.scale.anchor_scale, sets_anchor=sets_anchor)
 
     def optimize(self, job: MappingJob) -> MappingResult:
         """Rounds of (update operator -> dense BA) over the job's window, outside the state lock."""
@@ -302,10 +306,10 @@ class Mapper:
         return self._nan_filled_stack([self.graph.keyframes[k].prior_disp for k in ids],
                                       self.scale.warmup_prior_scale)
 
-    def _depthnet_stack(self, ids: list[int], warmup: bool) -> torch.Tensor | None:
+    def _depthnet_stack(self, ids: list[int], warmup: bool, sets_anchor: bool) -> torch.Tensor | None:
         """DepthNet's own inverse depths of the window where a run measures the map against them:
-        a warm-up's for the scale prior, a later run's for the scale anchor."""
-        wanted = self.cfg.depth_scale_weight > 0 if warmup else self.scale.anchor_gain > 0
+        a warm-up's for the scale prior or the anchor's ratio, a later run's for the scale anchor."""
+        wanted = (self.cfg.depth_scale_weight > 0 or sets_anchor) if warmup else self.scale.anchor_gain > 0
         return self._nan_filled_stack([self.graph.keyframes[k].prior_disp for k in ids]) if wanted else None
 
     def _nan_filled_stack(self, maps: list, scale: float = 1.0) -> torch.Tensor | None:

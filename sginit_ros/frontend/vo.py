@@ -67,7 +67,6 @@ class VisualOdometry:
         self.grid_hw = (self.size[0] // self.s, self.size[1] // self.s)
         self._operator_arg = operator
         self.motion = MotionFilter(self.cfg, self.cfg.motion_filter_preset)
-        self.scale = ScaleKeeper(self.cfg.scale_anchor_gain)
         self.graph = KeyframeGraph(self.cfg, lambda kid: self.operator.forget(kid), keep_retired_depth)
         self.reset()
 
@@ -82,7 +81,7 @@ class VisualOdometry:
                                   self.cfg.flow_recompute_px, self.cfg.flow_recompute_window, self.cfg.flow_prewarp,
                                   self.cfg.flow_threads, self.cfg.flow_residual_preset))
             self.graph.clear()
-            self.scale = ScaleKeeper(self.cfg.scale_anchor_gain)
+            self.scale = ScaleKeeper(self.cfg.scale_anchor_gain, self.cfg.warmup_depth_scale)
             self.mapper = Mapper(self.cfg, self.graph, self.initializer, self.operator, self.scale, self._lock,
                                  self.grid_hw)
             self.motion.restart()

@@ -188,7 +188,9 @@ def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monk
             return out
 
         monkeypatch.setattr(rounds_module, "dense_ba", spy)  # (the window's rounds, not the motion filter's)
-        vo = build_vo(from_flat({"frontend.depth_scale_weight": weight}, base=_cfg("sginit")), priors)
+        # (the plain warm-up: the shares below were measured with it)
+        vo = build_vo(from_flat({"frontend.depth_scale_weight": weight, "frontend.warmup_depth_scale": False},
+                                base=_cfg("sginit")), priors)
         for f in src:
             vo.track(f)
         monkeypatch.undo()
@@ -215,13 +217,15 @@ def test_the_depth_scale_prior_holds_keyframes_at_the_warmups_ratio(priors, monk
     assert max(shares) < 0.5 and float(np.median(shares)) < 0.2, shares
 
 
-@pytest.mark.parametrize("gain", [0.0, 0.5])
-def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, gain, monkeypatch):
-    """The first window without warm-up keyframes sets the map/DepthNet ratio to hold; after each
+@pytest.mark.parametrize("gain, from_warmup", [(0.0, True), (0.5, False), (0.5, True)])
+def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, gain, from_warmup, monkeypatch):
+    """The warm-up, where its steps were searched to DepthNet's scale (frontend.warmup_depth_scale),
+    else the first window without warm-up keyframes, sets the map/DepthNet ratio to hold; after each
     later window BA the map is rescaled (a similarity: no flow changes) so that its ratio moves
     `gain` of the way back to it. Off at gain 0."""
     src = list(SyntheticSource("urban", frames=30, seed=7, size=(96, 320)))
-    vo = build_vo(from_flat({"frontend.scale_anchor_gain": gain}, base=_cfg("sginit")), priors)
+    vo = build_vo(from_flat({"frontend.scale_anchor_gain": gain, "frontend.warmup_depth_scale": from_warmup},
+                            base=_cfg("sginit")), priors)
     rounds, logs, setters = [], [], []
     import sginit_ros.backend.mapper as mapper_module
 
@@ -235,13 +239,15 @@ def test_the_scale_anchor_undoes_its_gains_share_of_the_windows_drift(priors, ga
     def spy_optimize(job):
         result = real_optimize(job)
         G, disp = result.G, result.disp
+        if job.sets_anchor:
+            assert job.warmup == from_warmup and job.prior_scale is not None
+            if not job.warmup:
+                assert job.ids[0] > vo.scale.warmup_last_id  # no warm-up keyframe left in the window
+            setters.append(job.prior_scale)
         if job.warmup:
             return result
         assert (job.depthnet is None) == (gain == 0)
         G_ba, disp_ba, tw, ii, jj = rounds[-1]
-        if job.sets_anchor:
-            assert job.ids[0] > vo.scale.warmup_last_id  # no warm-up keyframe left in the window
-            setters.append(job.prior_scale)
         if job.scale_target is None:  # nothing to hold yet: the BA's result as it is
             assert torch.equal(G, G_ba) and torch.equal(disp, disp_ba)
         else:
@@ -406,16 +412,18 @@ def test_auto_motion_filter_preset_is_medium_for_sginit_only(priors, mode, prese
     assert build_vo(cfg, None if mode.startswith("default") else priors).motion.preset == "fast"
 
 
-@pytest.mark.parametrize("defer", [True, False])
-def test_a_tracker_waiting_for_the_mapper_gives_sginits_in_line_map(priors, defer):
+@pytest.mark.parametrize("defer, depth_scale", [(True, False), (False, False), (True, True)])
+def test_a_tracker_waiting_for_the_mapper_gives_sginits_in_line_map(priors, defer, depth_scale):
     """frontend.max_mapping_lag 0 with SG-Init: a mapper thread, DepthNet deferred to it or not,
-    the warm-up's first looks taken ahead by it, and still the in-line run's map to the last bit."""
+    the warm-up's first looks taken ahead by it (with frontend.warmup_depth_scale from the steps
+    rescaled so far), and still the in-line run's map to the last bit."""
     src = SyntheticSource("urban", frames=24, seed=7, size=(96, 320))
-    inline = build_vo(_cfg("sginit"), priors)
+    base = from_flat({"frontend.warmup_depth_scale": depth_scale}, base=_cfg("sginit"))
+    inline = build_vo(base, priors)
     for f in src:
         inline.track(f)
-    vo = build_vo(from_flat({"frontend.max_mapping_lag": 0, "frontend.defer_depth_prior": defer},
-                            base=_cfg("sginit")), priors, background_mapping=True)
+    vo = build_vo(from_flat({"frontend.max_mapping_lag": 0, "frontend.defer_depth_prior": defer}, base=base),
+                  priors, background_mapping=True)
     assert not track_with_mapper_thread(vo, src)[1]
     assert vo.mapping_runs >= 2 and vo.mapping_wait_timeouts == 0 and vo.operator.looks_taken > 0
     assert np.array_equal(vo.finish().T_world_cam, inline.finish().T_world_cam)

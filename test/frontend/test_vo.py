@@ -496,3 +496,12 @@ def test_warmup_scale_needs_a_depth_prior(urban):
     before = [kf.G.clone() for kf in kfs]
     assert vo.scale.warmup_poses_to_depth_scale(kfs, vo.K_ba, vo.s) is None
     assert all(torch.equal(kf.G, G) for kf, G in zip(kfs, before))
+
+
+def test_warmup_steps_stay_where_the_images_cannot_tell():
+    # on low texture most pixels match at any step length: the search must not run to its shortest
+    # factor (a median of whole grey levels did: 0.25, a map four times too deep)
+    lowtexture = SyntheticSource("lowtexture", frames=40, seed=101, size=(96, 320))
+    vo, kfs, _ = _warmup_with_true_depth(lowtexture, 1.0)
+    factor = vo.scale.warmup_poses_to_depth_scale(kfs, vo.K_ba, vo.s)
+    assert 0.8 < factor < 1.25
