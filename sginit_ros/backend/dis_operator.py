@@ -74,8 +74,7 @@ class DisFlowOperator:
         first look where the estimate still induces exactly the same flow on the edge (so the
         result is the same to the last bit), and drops the others. An edge already looked at from
         another start is looked at again."""
-        todo = [e for e, key in enumerate(edges) if key not in self._cache and not (
-            key in self._ahead and np.array_equal(self._ahead[key][0], induced[e]))]
+        todo = [e for e, key in enumerate(edges) if key not in self._cache and not self._ahead_from(key, induced[e])]
         E, (h, w) = len(edges), induced.shape[1:3]
         targets, weights = np.zeros((E, h, w, 2), np.float32), np.zeros((E, h, w, 2), np.float32)
         self._measure(images, edges, induced, todo, targets, weights, hint, store=self._ahead)
@@ -114,6 +113,11 @@ class DisFlowOperator:
                 todo.append(e)
         return targets, weights, todo
 
+    def _ahead_from(self, key: tuple[int, int], start: np.ndarray) -> bool:
+        """Whether a look taken ahead at edge `key` started from exactly this induced flow."""
+        ahead = self._ahead.get(key)
+        return ahead is not None and np.array_equal(ahead[0], start)
+
     def _take_ahead(self, edges, induced, todo, targets, weights) -> list[int]:
         """The looks taken ahead whose start is exactly this estimate's, into targets, weights and
         the cache, an edge with its reverse (measured as a pair); returns the rest of todo. Every
@@ -121,8 +125,7 @@ class DisFlowOperator:
         index = {key: e for e, key in enumerate(edges)}
 
         def same(e):
-            ahead = self._ahead.get(edges[e])
-            return ahead is not None and np.array_equal(ahead[0], induced[e])
+            return self._ahead_from(edges[e], induced[e])
 
         rest = []
         for e in todo:
