@@ -46,12 +46,11 @@ def test_refined_trajectory_in_metres(global_ba):
     src = SyntheticSource("urban", frames=50, seed=4, size=(192, 640))
     cfg = from_flat({"frontend.final_global_ba": global_ba}, base=SginitConfig())
     said = []
-    runs = []
-    for height in (0.0, CAMERA_HEIGHT):
-        vo = build_vo(cfg, keep_retired_depth=False)
-        for frame in src:
-            vo.track(frame)
-        runs.append(trajectory_errors(src.gt_poses, refined_trajectory(vo, height, 8, said.append).T_world_cam))
-    assert abs(runs[0]["sim3_scale"] - 1) > 0.5  # map units
-    assert abs(runs[1]["sim3_scale"] - 1) < 0.05, said  # metres
+    vo = build_vo(cfg, keep_retired_depth=False)
+    for frame in src:
+        vo.track(frame)
+    metres = trajectory_errors(src.gt_poses, refined_trajectory(vo, CAMERA_HEIGHT, 8, said.append).T_world_cam)
+    map_units = trajectory_errors(src.gt_poses, vo.finish().T_world_cam)  # the same run, unscaled
+    assert abs(map_units["sim3_scale"] - 1) > 0.5
+    assert abs(metres["sim3_scale"] - 1) < 0.05, said
     assert any("refined from their images" in m and "(0 refined" not in m for m in said), said
