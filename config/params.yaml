@@ -28,6 +28,7 @@ vo_node:
       crop_center_y: -1.0    # >= 0: crop other aspect ratios to the working one, rows centred here (fraction)
       ba_downsample: 8       # BA grid = working resolution / 8
       motion_threshold: 2.4  # mean flow in BA-grid pixels that makes a keyframe
+      mapped_motion_threshold: 0.0  # > 0: the same once the warm-up is mapped (0: motion_threshold)
       max_keyframe_gap: 4    # a moving camera gets a keyframe at least every 4 frames
       min_keyframe_gap: 1    # after the warm-up, at most one keyframe per N frames (1 = no cap; 3 suits slow platforms)
       warmup_keyframes: 8

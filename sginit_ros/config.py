@@ -1,8 +1,7 @@
 """The one typed configuration tree of the pipeline.
 
-CLI flags, YAML files and ROS parameters all map onto the same dotted names
-(``frontend.ba_downsample``). Defaults here equal ``config/params.yaml``; a
-test keeps the two in agreement.
+CLI flags, YAML files and ROS parameters all map onto the same dotted names (``frontend.ba_downsample``).
+Defaults here equal ``config/params.yaml``; a test keeps the two in agreement.
 """
 from __future__ import annotations
 
@@ -52,6 +51,7 @@ class FrontendConfig:
     # band of rows centred at this fraction of the height (the horizon's); -1: resized as they are (squashed)
     ba_downsample: int = 8  # BA grid = working resolution / ba_downsample
     motion_threshold: float = 2.4  # mean flow (BA-grid px) that makes a new keyframe
+    mapped_motion_threshold: float = 0.0  # > 0: the same once the warm-up is mapped (wider baselines; 0: the above)
     max_keyframe_gap: int = 4  # frames after which a moving camera gets a keyframe anyway
     min_keyframe_gap: int = 1  # after the warm-up, at most one keyframe per this many frames (1 = no cap)
     warmup_keyframes: int = 8
@@ -61,8 +61,8 @@ class FrontendConfig:
     init_iterations: int = 8  # update-operator rounds of the warm-up
     update_iterations: int = 2  # update-operator rounds per new keyframe (each re-runs DIS from the estimate)
     ba_iterations: int = 2  # Gauss-Newton iterations per round
-    huber_px: float = 0.5  # Huber threshold of the flow residuals (BA-grid px; 0 = least squares): DIS's confidence
-    # misses consistent-but-wrong matches at large motion
+    huber_px: float = 0.5  # flow residuals' Huber threshold (BA px; 0: least squares): DIS's confidence misses
+    # consistent-but-wrong matches at large motion
     flow_preset: str = "medium"  # DIS preset of the update operator: ultrafast | fast | medium
     motion_filter_preset: str = "auto"  # DIS preset deciding keyframes, or auto (the init mode's, live too)
     flow_threads: int = 0  # edges (or an edge's two directions) measured at once, one DIS each, and the window BA
@@ -208,7 +208,7 @@ class SginitConfig:
             raise ConfigError(f"frontend.crop_center_y must be in [0, 1] or -1 (no crop), got {fe.crop_center_y}")
         for name in ("depth_prior_weight", "depth_scale_weight", "keyframe_removal_px", "global_ba_reuse_px",
                      "covariance_flow_sigma_px", "covariance_scale_sigma", "covariance_scale_turn_sigma",
-                     "covariance_heading_sigma", "flow_guess_min_px"):
+                     "covariance_heading_sigma", "flow_guess_min_px", "mapped_motion_threshold"):
             if not getattr(fe, name) >= 0:  # also rejects NaN
                 raise ConfigError(f"frontend.{name} must be >= 0, got {getattr(fe, name)}")
         if not (0 <= fe.scale_anchor_gain <= 1 or fe.scale_anchor_gain == -1):  # also rejects NaN

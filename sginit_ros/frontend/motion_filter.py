@@ -61,7 +61,10 @@ class MotionFilter:
         overdue = self.count >= cfg.max_keyframe_gap and motion.mean_px > 0.25 * cfg.motion_threshold
         if initialized and self.count < cfg.min_keyframe_gap:
             return False  # a keyframe-rate cap: wider baselines for slow platforms
-        return motion.mean_px >= cfg.motion_threshold or motion.lost_flow or overdue
+        # (the warm-up keeps the denser keyframes: its PoseNet chain and first map need them at fast motion)
+        wide = initialized and cfg.mapped_motion_threshold > 0
+        threshold = cfg.mapped_motion_threshold if wide else cfg.motion_threshold
+        return motion.mean_px >= threshold or motion.lost_flow or overdue
 
     def pose_against(self, kf: Keyframe, check, K_ba: torch.Tensor) -> tuple[np.ndarray, np.ndarray | None]:
         """T_kf_cam of a frame from the flow's photometric_check against keyframe kf (a motion-only BA

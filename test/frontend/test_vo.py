@@ -435,6 +435,20 @@ def test_min_keyframe_gap_caps_the_keyframe_rate_after_the_warmup(urban, plain_r
     assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
 
 
+def test_a_wider_threshold_after_the_warmup_spaces_only_the_mapped_keyframes(urban, plain_run):
+    """frontend.mapped_motion_threshold: the warm-up's keyframes stay where motion_threshold puts them
+    (fast motion needs them dense), the later ones come at wider baselines."""
+    vo = VisualOdometry(replace(SMALL, mapped_motion_threshold=2.0))
+    wide = [vo.track(f) for f in urban]
+    warmup = lambda results: [r.index for r in results if r.is_keyframe and r.status != Status.TRACKING]  # noqa: E731
+    assert warmup(wide) == warmup(plain_run[1])
+    plain_gaps, wide_gaps = _keyframe_gaps_after_warmup(plain_run[1]), _keyframe_gaps_after_warmup(wide)
+    assert len(wide_gaps) >= 3 and len(wide_gaps) < len(plain_gaps)
+    assert np.median(wide_gaps) > np.median(plain_gaps), (plain_gaps, wide_gaps)
+    err = trajectory_errors(urban.gt_poses, vo.finish().T_world_cam)
+    assert err["ate_sim3"] < 0.08 * err["path_length_m"], err
+
+
 def test_a_mapping_run_planned_before_a_reset_is_dropped(urban):
     vo = VisualOdometry(BY_HAND, background_mapping=True)
     frames = iter(urban)
