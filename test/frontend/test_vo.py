@@ -417,6 +417,11 @@ def test_redundant_keyframes_are_removed_and_their_frames_keep_a_pose(urban, pla
     assert plain_run[0].graph.removed_keyframes == 0
 
 
+def _warmup_keyframes(results):
+    """The frames made keyframes before the map was initialised."""
+    return [r.index for r in results if r.is_keyframe and r.status != Status.TRACKING]
+
+
 def _keyframe_gaps_after_warmup(results):
     """Frame gaps between the keyframes made once the map was initialised."""
     frames = [r.index for r in results if r.is_keyframe and r.status == Status.TRACKING]
@@ -440,8 +445,7 @@ def test_a_wider_threshold_after_the_warmup_spaces_only_the_mapped_keyframes(urb
     (fast motion needs them dense), the later ones come at wider baselines."""
     vo = VisualOdometry(replace(SMALL, mapped_motion_threshold=2.0))
     wide = [vo.track(f) for f in urban]
-    warmup = lambda results: [r.index for r in results if r.is_keyframe and r.status != Status.TRACKING]  # noqa: E731
-    assert warmup(wide) == warmup(plain_run[1])
+    assert _warmup_keyframes(wide) == _warmup_keyframes(plain_run[1])
     plain_gaps, wide_gaps = _keyframe_gaps_after_warmup(plain_run[1]), _keyframe_gaps_after_warmup(wide)
     assert len(wide_gaps) >= 3 and len(wide_gaps) < len(plain_gaps)
     assert np.median(wide_gaps) > np.median(plain_gaps), (plain_gaps, wide_gaps)
