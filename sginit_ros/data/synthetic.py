@@ -10,14 +10,16 @@ from sginit_ros.data.synth.sequence import SynthFrame, SyntheticSequence
 
 
 class SyntheticSource:
-    """Same interface as the file sources: len, indexing, gt_poses, depth(i)."""
+    """Same interface as the file sources: len, indexing, gt_poses, depth(i). The last
+    `cached_frames` renders are kept (None: every one, for a short drive read many times over)."""
 
-    def __init__(self, preset: str = "urban", frames: int = 100, seed: int = 0, **kwargs):
+    def __init__(self, preset: str = "urban", frames: int = 100, seed: int = 0, cached_frames: int | None = 8,
+                 **kwargs):
         self.sequence = SyntheticSequence(preset, frames, seed, **kwargs)
         self.K = self.sequence.K
         self.stamps_ns = self.sequence.stamps_ns
         self.gt_poses = self.sequence.poses
-        self._render = lru_cache(maxsize=8)(self.sequence.render)
+        self._render = lru_cache(maxsize=cached_frames)(self.sequence.render)
 
     def __len__(self) -> int:
         return len(self.sequence)

@@ -18,6 +18,15 @@ def test_deterministic_for_a_seed():
     assert not np.array_equal(a.image, c.image)
 
 
+@pytest.mark.parametrize("cached_frames, kept", [(2, False), (None, True)])
+def test_a_source_keeps_the_renders_it_is_told_to(cached_frames, kept):
+    src = SyntheticSource("urban", frames=4, seed=3, size=(48, 160), cached_frames=cached_frames)
+    first = src.rendered(0)
+    assert [f.index for f in src] == [0, 1, 2, 3]
+    assert (src.rendered(0) is first) == kept  # (rendered again only once it fell out of the cache)
+    assert np.array_equal(src.rendered(0).image, first.image)
+
+
 @pytest.mark.parametrize("preset", ["urban", "turns", "dynamic", "fast"])
 def test_warp_with_ground_truth_reproduces_frame(preset):
     src = SyntheticSource(preset, frames=8, seed=11, size=SMALL, noise_sigma=0, exposure_change=0)

@@ -27,7 +27,7 @@ BY_HAND = replace(SMALL, max_mapping_lag=-1)
 
 @pytest.fixture(scope="module")
 def urban():
-    return SyntheticSource("urban", frames=40, seed=101, size=(96, 320))
+    return SyntheticSource("urban", frames=40, seed=101, size=(96, 320), cached_frames=None)  # (read many times)
 
 
 @pytest.fixture(scope="module")
@@ -350,9 +350,17 @@ def test_a_tracker_that_waits_for_the_mapper_gives_the_in_line_map(urban):
 
     def backlogs(lag):
         seen = []
+
+        def after_track(vo):
+            # the warm-up mapped before the tracker goes on (else a fast tracker may end the drive first)
+            while not vo.initialized and vo.mapper.backlog and not vo.mapper.failed:
+                time.sleep(0.005)
+            if vo.initialized:
+                seen.append(vo.mapper.backlog)
+
         vo = VisualOdometry(replace(SMALL, max_mapping_lag=lag, max_pending_keyframes=8),
                             operator=_SlowOperator(0.03), background_mapping=True)
-        track_with_mapper_thread(vo, urban, lambda vo: seen.append(vo.mapper.backlog) if vo.initialized else None)
+        track_with_mapper_thread(vo, urban, after_track)
         return seen
 
     # (after the warm-up: at most one waited when the frame came, and the frame may add one)

@@ -15,7 +15,7 @@ SMALL = FrontendConfig(image_height=96, image_width=320, motion_threshold=1.2)
 
 @pytest.fixture(scope="module")
 def urban():
-    return SyntheticSource("urban", frames=40, seed=101, size=(96, 320))
+    return SyntheticSource("urban", frames=40, seed=101, size=(96, 320), cached_frames=None)  # (read many times)
 
 
 def test_live_queue_drops_the_oldest_frame_and_counts_it(urban):

@@ -29,33 +29,34 @@ def _fixed_batch_photo(ckpt, sequence_root, seed=5):
         return float(model(batch["images"], batch["K"], batch["images"])["photo"])
 
 
-def test_loss_falls_over_30_steps_and_resume_continues(tiny_synth, tmp_path):
+def test_loss_falls_over_12_steps_and_resume_continues(tiny_synth, tmp_path):
     import torch
 
     from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
 
     out = tmp_path / "p.pt"
-    # the drive six times over: 30 steps are one epoch, so one checkpoint write
-    # Monodepth2's small pose output scale: with the default 1.0 the photometric loss stays
-    # flat for the first few hundred steps (measured on the demo recipe), far more than 30.
-    cfg = TrainConfig(inputs=[str(tiny_synth)] * 6, out=str(out), size=(64, 192), epochs=100, max_steps=30, batch=2,
+    # the drive six times over: the 12 steps end inside the first epoch (30 steps), whose checkpoint
+    # is written when they run out. 12 steps give after/before 0.74 on seeds 3 and 4, as 30 did
+    # (0.69-0.73). Monodepth2's small pose output scale: with the default 1.0 the photometric loss
+    # stays flat for the first few hundred steps (measured on the demo recipe).
+    cfg = TrainConfig(inputs=[str(tiny_synth)] * 6, out=str(out), size=(64, 192), epochs=100, max_steps=12, batch=2,
                       lr=5e-4, jitter=False, flip=False, seed=3, translation_scale=0.01)
     torch.manual_seed(cfg.seed)  # the trainer's own start: same seed, same initial weights
     before = _fixed_batch_photo(new_checkpoint(PriorsMeta(height=64, width=192, translation_scale=cfg.translation_scale)),
                                 tiny_synth)
     summary = train(cfg, log=lambda m: None)
     rows = list(csv.DictReader(open(tmp_path / "p.csv")))
-    assert len(rows) == 30 and summary["steps"] == 30
+    assert len(rows) == 12 and summary["steps"] == 12
     after = _fixed_batch_photo(load_checkpoint(out), tiny_synth)
     assert after < 0.9 * before, (before, after)
     ckpt = load_checkpoint(out)
-    assert ckpt.meta.step == 30 and ckpt.meta.train_config["lr"] == 5e-4
+    assert ckpt.meta.step == 12 and ckpt.meta.train_config["lr"] == 5e-4
     # the same output again needs --force; resuming continues the step count
     with pytest.raises(Exception, match="exists"):
         train(cfg, log=lambda m: None)
-    cfg2 = TrainConfig(**{**cfg.__dict__, "resume": str(resume_path(out)), "max_steps": 32})
-    assert train(cfg2, log=lambda m: None)["steps"] == 32
-    assert len(list(csv.DictReader(open(tmp_path / "p.csv")))) == 32
+    cfg2 = TrainConfig(**{**cfg.__dict__, "resume": str(resume_path(out)), "max_steps": 14})
+    assert train(cfg2, log=lambda m: None)["steps"] == 14
+    assert len(list(csv.DictReader(open(tmp_path / "p.csv")))) == 14
 
 
 def test_zero_shot_guided_step_and_simulated_provider(tiny_synth, tmp_path):
