@@ -64,8 +64,9 @@ vo_node:
       two_view_guess: true  # new keyframes start from an essential-matrix pose (else the initializer's)
       two_view_rotation: true  # with a PoseNet pose: its rotation from the essential matrix instead
       flow_guess_min_px: 0.0  # after a keyframe the motion filter starts from the priors' flow only if this long (BA px)
-      # these four act only where DepthNet gave a keyframe its depth (sginit, depth_only, warm-up of sginit_warmup_only);
+      # these five act only where DepthNet gave a keyframe its depth (sginit, depth_only, warm-up of sginit_warmup_only);
       # off: they failed on lowtexture and kitti_seq_a, or on urban drives not chosen on (docs/RESULTS.md)
+      map_depth_start: false  # after the warm-up a new keyframe's depth starts from the last keyframe's map depth splatted in, DepthNet row-scaled to it where none lands
       warmup_flow_guess: false  # the motion filter starts from the priors' induced flow in the warm-up too
       warmup_depth_scale: false  # the warm-up's steps searched to DepthNet's scale (photometric), whose ratio the anchor holds
       depth_prior_weight: 0.0  # alpha of the DBA residual pulling inverse depth towards DepthNet's (0 = off)

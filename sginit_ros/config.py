@@ -90,15 +90,15 @@ class FrontendConfig:
     # in its frame's track() (lower latency at keyframes; the motion filter meanwhile starts from a placeholder
     # depth: as accurate over nine drives with the mapper one keyframe behind, docs/RESULTS.md)
     max_pending_keyframes: int = 1  # background mapping: up to this many keyframes waiting are optimised one per
-    # window round, as in line; more, all in one round (the mapper catches up). 1: always all at once (more
-    # accurate one by one when replayed with a fixed lag, not yet shown live: docs/RESULTS.md)
+    # window round, as in line; more, all in one round (the mapper catches up). 1: always all at once (docs/RESULTS.md)
     max_mapping_lag: int = 0  # background mapping: track() waits while more keyframes wait for the mapper; -1 never
     min_valid_fraction: float = 0.02  # below this share of confident pixels the tracker is lost
     keyframe_photo_error: float = 9.0  # median grey-level error of the motion-filter flow that forces a keyframe
     two_view_guess: bool = True  # new keyframes start from an essential-matrix pose (else the initializer's)
     two_view_rotation: bool = True  # with a PoseNet pose: its rotation from the essential matrix instead
     flow_guess_min_px: float = 0.0  # the motion filter starts from the priors' flow where that is this long (BA px)
-    # The next four act only where DepthNet gave a keyframe its depth; off: they fail where DepthNet is wrong.
+    # The next five act only where DepthNet gave a keyframe its depth; off: they fail where DepthNet is wrong.
+    map_depth_start: bool = False  # after the warm-up: the last keyframe's depth splatted in, DepthNet in the holes
     warmup_flow_guess: bool = False  # the motion filter starts from the priors' induced flow in the warm-up too
     warmup_depth_scale: bool = False  # the warm-up's steps searched to DepthNet's scale (photometric), held by the anchor
     depth_prior_weight: float = 0.0  # alpha of a DBA residual pulling inverse depth towards DepthNet's (0 = off)

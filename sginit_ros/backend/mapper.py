@@ -18,6 +18,7 @@ from sginit_ros.config import FrontendConfig
 from sginit_ros.frontend import covariance
 from sginit_ros.frontend.initializers import Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
+from sginit_ros.frontend.map_depth_start import keyframe_depth_start
 from sginit_ros.frontend.types import Keyframe
 from sginit_ros.geometry.lie import se3_inv, se3_orthonormalize
 
@@ -109,7 +110,7 @@ class Mapper:
             else g.pending[:1]
 
     # ------------------------------------------------------------------ depth priors
-    def run_depth_priors(self) -> None:
+    def run_depth_priors(self, K_ba: torch.Tensor) -> None:
         """DepthNet for the queued keyframes whose run track() deferred, outside the state
         lock; each then starts from the priors' depth as it would have in line."""
         g = self.graph
@@ -122,10 +123,13 @@ class Mapper:
             raw, disp = self.initializer.depth_prior(x, history, self.grid_hw)
             with self._lock:
                 if generation == g.generation and g.keyframes[kid].depth_input is not None:
-                    self._set_depth_prior(g.keyframes[kid], raw, disp)  # (else a new session meanwhile)
+                    self._set_depth_prior(g.keyframes[kid], raw, disp, history, K_ba)  # (else a new session)
 
-    def _set_depth_prior(self, kf: Keyframe, raw: torch.Tensor, disp: torch.Tensor) -> None:
-        kf.prior_disp, kf.disp, kf.depth_input = raw, disp, None
+    def _set_depth_prior(self, kf: Keyframe, raw: torch.Tensor, disp: torch.Tensor, history: list[Keyframe],
+                         K_ba: torch.Tensor) -> None:
+        """A deferred DepthNet's result: the keyframe's depth starts as it would have in line."""
+        kf.prior_disp, kf.depth_input = raw, None
+        kf.disp = keyframe_depth_start(self.cfg.map_depth_start, self.graph.initialized, history, kf.G, raw, disp, K_ba)
         if self.cfg.depth_prior_weight > 0:
             kf.disp_prior = disp.clone()
 
@@ -177,8 +181,9 @@ class Mapper:
         for kid in pending:  # (queued after run_depth_priors: rare, so run here, in the lock)
             kf = g.keyframes[kid]
             if kf.depth_input is not None:
-                self._set_depth_prior(kf, *self.initializer.depth_prior(kf.depth_input, g.keyframes_before(kid),
-                                                                        self.grid_hw))
+                history = g.keyframes_before(kid)
+                self._set_depth_prior(kf, *self.initializer.depth_prior(kf.depth_input, history, self.grid_hw),
+                                      history, K_ba)
         g.pending = g.pending[len(pending):]  # (newer ones wait outside the window, as if not yet made)
         g.optimizing = list(pending)  # (not optimised until apply: the tracker keeps to the newest mapped one)
         warmup = not g.initialized

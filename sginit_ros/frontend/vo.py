@@ -33,6 +33,7 @@ from sginit_ros.frontend.frame_pose import frame_pose
 from sginit_ros.frontend.initializers import DefaultInit, Initializer
 from sginit_ros.frontend.keyframe_graph import KeyframeGraph
 from sginit_ros.frontend.keyframe_pose import two_view_guess, two_view_rotation
+from sginit_ros.frontend.map_depth_start import keyframe_depth_start
 from sginit_ros.frontend.motion_filter import Motion, MotionFilter
 from sginit_ros.frontend.pipelined import PipelinedMapping
 from sginit_ros.frontend.types import Keyframe, Status, Trajectory, TrackResult
@@ -128,7 +129,7 @@ class VisualOdometry:
         another thread; returns whether an optimisation ran (call again while has_pending)."""
         with self._map_lock:
             mapper = self.mapper
-            mapper.run_depth_priors()
+            mapper.run_depth_priors(self.K_ba)
             with self._lock:
                 job = mapper.plan(self.K_ba)
             if job is None:
@@ -319,7 +320,9 @@ class VisualOdometry:
                 G = two_view_rotation(history[-1], motion.check, self.K_full, G)  # PoseNet's translation
             elif self.cfg.two_view_guess and not self.initializer.provides_pose:
                 G = two_view_guess(history, motion.check, self.K_full, G)
-        kf = Keyframe(graph.next_id, frame.index, frame.stamp_ns, image, G, init.disp, graph.session,
+        disp = keyframe_depth_start(self.cfg.map_depth_start, graph.initialized, history, G, init.prior_disp,
+                                    init.disp, self.K_ba)
+        kf = Keyframe(graph.next_id, frame.index, frame.stamp_ns, image, G, disp, graph.session,
                       motion.flow if motion is not None else None, prior_disp=init.prior_disp,
                       prior_step=init.prior_step, depth_input=init.depth_input)
         if self.cfg.depth_prior_weight > 0 and init.prior_disp is not None:

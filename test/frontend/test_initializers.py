@@ -9,6 +9,7 @@ from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.data.frame import DataError, resize_frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.engine import build_vo
+from sginit_ros.frontend.map_depth_start import splat_inverse_depth
 from sginit_ros.modes import INIT_MODES as MODE_TABLE
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
@@ -401,6 +402,32 @@ def test_background_mapping_runs_depthnet_in_track_unless_deferred(priors, monke
     assert all(k.depth_input is None and k.prior_disp is not None for k in waiting)
 
 
+@pytest.mark.parametrize("map_start, defer", [(False, False), (True, False), (True, True)])
+def test_map_depth_start_keeps_the_maps_depth_where_the_last_keyframe_lands(priors, monkeypatch, map_start, defer):
+    """frontend.map_depth_start: a keyframe after the warm-up starts from the last keyframe's map depth
+    where that lands in its view, elsewhere from DepthNet scaled row by row to it, whether DepthNet ran in
+    track() or on the mapper; without the option, from DepthNet at one ratio."""
+    src = SyntheticSource("urban", frames=40, seed=7, size=(96, 320))
+    cfg = from_flat({"frontend.map_depth_start": map_start, "frontend.defer_depth_prior": defer}, base=_cfg("sginit"))
+    vo = build_vo(cfg, priors, background_mapping=True)
+    kf = _run_until_a_keyframe_waits(vo, src, monkeypatch, priors)[1][0]
+    if defer:
+        vo.mapper.run_depth_priors(vo.K_ba)
+    last = vo.graph.keyframes_before(kf.id)[-1]
+    splat = splat_inverse_depth(last.disp.numpy(), (kf.G @ torch.linalg.inv(last.G)).numpy(), vo.K_ba.numpy())
+    hit = splat > 0
+    assert 0.3 < hit.mean() < 1
+    ratio = (kf.disp / kf.prior_disp).numpy()
+    if not map_start:
+        assert np.allclose(ratio, ratio.flat[0]) and not np.allclose(kf.disp.numpy()[hit], splat[hit])
+        return
+    assert np.array_equal(kf.disp.numpy()[hit], splat[hit])
+    rows = [y for y in range(len(hit)) if (~hit[y]).any() and hit[y].sum() >= 5]
+    assert rows
+    for y in rows:
+        assert np.allclose(ratio[y, ~hit[y]], np.median(splat[y, hit[y]] / kf.prior_disp.numpy()[y, hit[y]]))
+
+
 @pytest.mark.parametrize("mode, preset", [("default", "ultrafast"), ("default_cv", "ultrafast"), ("sginit", "medium"),
                                           ("sginit_warmup_only", "ultrafast"), ("depth_only", "ultrafast"),
                                           ("pose_only", "ultrafast")])
@@ -412,13 +439,16 @@ def test_auto_motion_filter_preset_is_medium_for_sginit_only(priors, mode, prese
     assert build_vo(cfg, None if mode.startswith("default") else priors).motion.preset == "fast"
 
 
-@pytest.mark.parametrize("defer, depth_scale", [(True, False), (False, False), (True, True)])
-def test_a_tracker_waiting_for_the_mapper_gives_sginits_in_line_map(priors, defer, depth_scale):
+@pytest.mark.parametrize("defer, depth_scale, map_start", [(True, False, False), (False, False, False),
+                                                       (True, True, False), (True, False, True)])
+def test_a_tracker_waiting_for_the_mapper_gives_sginits_in_line_map(priors, defer, depth_scale, map_start):
     """frontend.max_mapping_lag 0 with SG-Init: a mapper thread, DepthNet deferred to it or not,
     the warm-up's first looks taken ahead by it (with frontend.warmup_depth_scale from the steps
-    rescaled so far), and still the in-line run's map to the last bit."""
+    rescaled so far; with frontend.map_depth_start the keyframes' depth from the map), and still the
+    in-line run's map to the last bit."""
     src = SyntheticSource("urban", frames=24, seed=7, size=(96, 320))
-    base = from_flat({"frontend.warmup_depth_scale": depth_scale}, base=_cfg("sginit"))
+    base = from_flat({"frontend.warmup_depth_scale": depth_scale, "frontend.map_depth_start": map_start},
+                     base=_cfg("sginit"))
     inline = build_vo(base, priors)
     for f in src:
         inline.track(f)

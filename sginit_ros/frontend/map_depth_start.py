@@ -1,0 +1,73 @@
+"""A new keyframe's inverse depth started from the map (frontend.map_depth_start): the last
+keyframe's refined inverse depth splatted into the new view where it lands, and DepthNet's
+where nothing lands, scaled row by row to the splat. On a forward drive the pixels nothing
+lands on are the near road at the bottom, where DepthNet's shape errs most; a start from
+DepthNet everywhere carries that error into the map's scale (docs/RESULTS.md, the urban drift)."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+MIN_ROW_HITS = 5  # splatted pixels a row needs for its own ratio (else the nearest such row's)
+
+
+def splat_inverse_depth(disp: np.ndarray, T_new_last: np.ndarray, K_ba) -> np.ndarray:
+    """Inverse depth (h, w) of keyframe `last` moved into the new view by T_new_last (4x4, last's
+    camera -> new camera), at the pixel each lands on (the nearest where several land); 0 where none."""
+    h, w = disp.shape
+    fx, fy, cx, cy = (float(k) for k in K_ba)
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    ok = np.isfinite(disp) & (disp > 1e-6)
+    z = 1.0 / disp[ok]
+    points = np.stack([(u[ok] - cx) / fx * z, (v[ok] - cy) / fy * z, z], -1)
+    moved = points @ T_new_last[:3, :3].T + T_new_last[:3, 3]
+    front = moved[:, 2] > 1e-3
+    moved = moved[front]
+    un = np.round(fx * moved[:, 0] / moved[:, 2] + cx).astype(np.int64)
+    vn = np.round(fy * moved[:, 1] / moved[:, 2] + cy).astype(np.int64)
+    inside = (un >= 0) & (un < w) & (vn >= 0) & (vn < h)
+    out = np.zeros((h, w))
+    np.maximum.at(out, (vn[inside], un[inside]), 1.0 / moved[inside, 2])
+    return out
+
+
+def row_scaled(prior: np.ndarray, splat: np.ndarray) -> np.ndarray | None:
+    """`prior` scaled per row to `splat` over the pixels the splat covers (rows with too few take
+    the nearest row's ratio); None where no row has enough."""
+    h = prior.shape[0]
+    ratio = np.full(h, np.nan)
+    for y in range(h):
+        hit = splat[y] > 0
+        if hit.sum() >= MIN_ROW_HITS:
+            ratio[y] = np.median(splat[y, hit] / np.maximum(prior[y, hit], 1e-9))
+    rows = np.flatnonzero(np.isfinite(ratio))
+    if not len(rows):
+        return None
+    nearest = rows[np.abs(np.arange(h)[:, None] - rows[None]).argmin(1)]
+    return prior * ratio[nearest][:, None]
+
+
+def map_depth_start(last, G_new: torch.Tensor, prior_disp: torch.Tensor, K_ba) -> torch.Tensor | None:
+    """The new keyframe's initial inverse depth in the map's scale from keyframe `last` (its .G and
+    .disp) and DepthNet's `prior_disp` (priors' scale), the new pose G_new (world->camera); None where
+    too little of `last` lands in the new view (the caller keeps its start)."""
+    if last.disp is None:
+        return None
+    T_new_last = (G_new @ torch.linalg.inv(last.G)).double().numpy()
+    splat = splat_inverse_depth(last.disp.double().numpy(), T_new_last, np.asarray(K_ba, dtype=np.float64))
+    start = row_scaled(prior_disp.double().numpy(), splat)
+    if start is None:
+        return None
+    start = np.where(splat > 0, splat, start)
+    return torch.from_numpy(start).to(prior_disp.dtype)
+
+
+def keyframe_depth_start(enabled: bool, initialized: bool, history: list, G_new: torch.Tensor,
+                         prior_disp: torch.Tensor | None, disp: torch.Tensor, K_ba) -> torch.Tensor:
+    """A new keyframe's initial inverse depth: `disp` (the initializer's), or where `enabled`
+    (frontend.map_depth_start), the map is initialised and DepthNet gave prior_disp, the start
+    from the last of `history` (the keyframes before it)."""
+    if not (enabled and initialized and history and prior_disp is not None):
+        return disp
+    start = map_depth_start(history[-1], G_new, prior_disp, K_ba)
+    return disp if start is None else start

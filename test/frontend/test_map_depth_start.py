@@ -1,0 +1,68 @@
+"""A new keyframe's depth started from the map: the last keyframe's depth moved into the new view,
+DepthNet row-scaled to it where none lands."""
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+from sginit_ros.frontend.map_depth_start import map_depth_start, row_scaled, splat_inverse_depth
+
+K_BA = (40.0, 40.0, 39.5, 11.5)  # a 24 x 80 BA grid
+H, W = 24, 80
+
+
+def _moved(tx=0.0, tz=0.0, yaw=0.0):
+    """T_new_last of a camera that moved by (tx, 0, tz) in the last camera's frame and turned by yaw."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # new camera's axes in the last camera's frame
+    T = np.eye(4)
+    T[:3, :3] = R.T
+    T[:3, 3] = -R.T @ np.array([tx, 0.0, tz])
+    return T
+
+
+def test_a_wall_ahead_lands_nearer_by_the_step():
+    disp = np.full((H, W), 1 / 10.0)  # a wall 10 m ahead
+    splat = splat_inverse_depth(disp, _moved(tz=2.0), K_BA)
+    hit = splat > 0  # (the view grows by 10 / 8: about 1 - 0.8^2 of the pixels get no point)
+    assert 0.6 < hit.mean() < 0.7 and np.allclose(splat[hit], 1 / 8.0)
+
+
+def test_a_sideways_step_leaves_the_side_it_uncovers_empty():
+    disp = np.full((H, W), 1 / 5.0)
+    splat = splat_inverse_depth(disp, _moved(tx=1.0), K_BA)  # moved right: the right edge is new
+    hit = splat > 0
+    assert not hit[:, -6:].any() and hit[:, :W - 10].all()
+
+
+def test_the_nearest_point_wins_where_two_land():
+    disp = np.full((H, W), 1 / 10.0)
+    disp[:, W // 2:] = 1 / 4.0  # a near box on the right half, a far wall on the left
+    splat = splat_inverse_depth(disp, _moved(tx=1.0), K_BA)  # moving right: the box slides 10 px, the wall 4
+    assert np.isclose(splat[H // 2, 33], 1 / 4.0)  # (the box's column 43 and the wall's 37 land there)
+
+
+def test_holes_get_depthnets_shape_at_each_rows_ratio():
+    rng = np.random.default_rng(0)
+    prior = rng.uniform(0.1, 1.0, (H, W))
+    ratio = np.linspace(2.0, 3.0, H)[:, None]
+    splat = np.where(np.arange(W)[None] < 50, prior * ratio, 0.0)  # columns 50 on: a hole
+    splat[:3] = 0.0  # rows with too few hits take the nearest row's ratio
+    splat[3, 4:] = 0.0
+    filled = row_scaled(prior, splat)
+    assert np.allclose(filled[4:], (prior * ratio)[4:])
+    assert np.allclose(filled[:4], prior[:4] * ratio[4])
+    assert row_scaled(prior, np.zeros((H, W))) is None
+
+
+def test_the_start_keeps_the_map_where_it_lands_and_none_where_nothing_does():
+    last = SimpleNamespace(G=torch.eye(4, dtype=torch.float64), disp=torch.full((H, W), 0.2, dtype=torch.float64))
+    prior = torch.full((H, W), 0.05, dtype=torch.float64)
+    prior[:, -10:] = 0.1  # DepthNet sees something twice as near on the right
+    G_new = torch.from_numpy(_moved(tx=1.0))  # (world = the last camera)
+    start = map_depth_start(last, G_new, prior, K_BA).numpy()
+    splat = splat_inverse_depth(last.disp.numpy(), G_new.numpy(), K_BA)
+    assert np.array_equal(start[splat > 0], splat[splat > 0])
+    assert np.allclose(start[:, -5:], 0.4)  # the hole: DepthNet x the row's ratio 0.2 / 0.05
+    behind = torch.from_numpy(_moved(yaw=np.pi))
+    assert map_depth_start(last, behind, prior, K_BA) is None
