@@ -8,6 +8,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from sginit_ros.geometry.camera import intrinsics_matrix
+from sginit_ros.geometry.warp import backproject, project
+
 MIN_ROW_HITS = 5  # splatted pixels a row needs for its own ratio (else the nearest such row's)
 
 
@@ -15,19 +18,15 @@ def splat_inverse_depth(disp: np.ndarray, T_new_last: np.ndarray, K_ba) -> np.nd
     """Inverse depth (h, w) of keyframe `last` moved into the new view by T_new_last (4x4, last's
     camera -> new camera), at the pixel each lands on (the nearest where several land); 0 where none."""
     h, w = disp.shape
-    fx, fy, cx, cy = (float(k) for k in K_ba)
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    K = intrinsics_matrix(*(float(k) for k in K_ba))
     ok = np.isfinite(disp) & (disp > 1e-6)
-    z = 1.0 / disp[ok]
-    points = np.stack([(u[ok] - cx) / fx * z, (v[ok] - cy) / fy * z, z], -1)
-    moved = points @ T_new_last[:3, :3].T + T_new_last[:3, 3]
-    front = moved[:, 2] > 1e-3
-    moved = moved[front]
-    un = np.round(fx * moved[:, 0] / moved[:, 2] + cx).astype(np.int64)
-    vn = np.round(fy * moved[:, 1] / moved[:, 2] + cy).astype(np.int64)
+    points = backproject(1.0 / np.where(ok, disp, 1.0), K)[ok]
+    u, v, z = project(points @ T_new_last[:3, :3].T + T_new_last[:3, 3], K)
+    front = z > 1e-3
+    un, vn, z = np.round(u[front]).astype(np.int64), np.round(v[front]).astype(np.int64), z[front]
     inside = (un >= 0) & (un < w) & (vn >= 0) & (vn < h)
     out = np.zeros((h, w))
-    np.maximum.at(out, (vn[inside], un[inside]), 1.0 / moved[inside, 2])
+    np.maximum.at(out, (vn[inside], un[inside]), 1.0 / z[inside])
     return out
 
 

@@ -9,7 +9,7 @@ from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.data.frame import DataError, resize_frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.engine import build_vo
-from sginit_ros.frontend.map_depth_start import splat_inverse_depth
+from sginit_ros.frontend.map_depth_start import MIN_ROW_HITS, splat_inverse_depth
 from sginit_ros.modes import INIT_MODES as MODE_TABLE
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
@@ -422,7 +422,7 @@ def test_map_depth_start_keeps_the_maps_depth_where_the_last_keyframe_lands(prio
         assert np.allclose(ratio, ratio.flat[0]) and not np.allclose(kf.disp.numpy()[hit], splat[hit])
         return
     assert np.array_equal(kf.disp.numpy()[hit], splat[hit])
-    rows = [y for y in range(len(hit)) if (~hit[y]).any() and hit[y].sum() >= 5]
+    rows = [y for y in range(len(hit)) if (~hit[y]).any() and hit[y].sum() >= MIN_ROW_HITS]
     assert rows
     for y in rows:
         assert np.allclose(ratio[y, ~hit[y]], np.median(splat[y, hit[y]] / kf.prior_disp.numpy()[y, hit[y]]))

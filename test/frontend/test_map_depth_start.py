@@ -37,9 +37,10 @@ def test_a_sideways_step_leaves_the_side_it_uncovers_empty():
 
 def test_the_nearest_point_wins_where_two_land():
     disp = np.full((H, W), 1 / 10.0)
-    disp[:, W // 2:] = 1 / 4.0  # a near box on the right half, a far wall on the left
-    splat = splat_inverse_depth(disp, _moved(tx=1.0), K_BA)  # moving right: the box slides 10 px, the wall 4
-    assert np.isclose(splat[H // 2, 33], 1 / 4.0)  # (the box's column 43 and the wall's 37 land there)
+    disp[:, :W // 2] = 1 / 4.0  # a near box on the left half, a far wall on the right
+    splat = splat_inverse_depth(disp, _moved(tx=-1.0), K_BA)  # moving left: the box slides 10 px, the wall 4
+    # the box's column 35 and the wall's 41 land at 45: the box wins though the wall's point comes later
+    assert np.isclose(splat[H // 2, 45], 1 / 4.0)
 
 
 def test_holes_get_depthnets_shape_at_each_rows_ratio():
