@@ -1,7 +1,7 @@
 """A new keyframe's inverse depth started from the map (frontend.map_depth_start): the last
 keyframe's refined inverse depth splatted into the new view where it lands, and DepthNet's
-where nothing lands, scaled row by row to the splat. On a forward drive the pixels nothing
-lands on are the near road at the bottom, where DepthNet's shape errs most; a start from
+where nothing lands, mapped onto the splat by a fitted scale and shift. On a forward drive the
+pixels nothing lands on are the near road at the bottom, where DepthNet's shape errs most; a start from
 DepthNet everywhere carries that error into the map's scale (docs/RESULTS.md, the urban drift)."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 from sginit_ros.geometry.camera import intrinsics_matrix
 from sginit_ros.geometry.warp import backproject, project
 
-MIN_ROW_HITS = 5  # splatted pixels a row needs for its own ratio (else the nearest such row's)
+MIN_FIT_HITS = 50  # splatted pixels the scale-and-shift fit needs
 
 
 def splat_inverse_depth(disp: np.ndarray, T_new_last: np.ndarray, K_ba) -> np.ndarray:
@@ -30,20 +30,26 @@ def splat_inverse_depth(disp: np.ndarray, T_new_last: np.ndarray, K_ba) -> np.nd
     return out
 
 
-def row_scaled(prior: np.ndarray, splat: np.ndarray) -> np.ndarray | None:
-    """`prior` scaled per row to `splat` over the pixels the splat covers (rows with too few take
-    the nearest row's ratio); None where no row has enough."""
-    h = prior.shape[0]
-    ratio = np.full(h, np.nan)
-    for y in range(h):
-        hit = splat[y] > 0
-        if hit.sum() >= MIN_ROW_HITS:
-            ratio[y] = np.median(splat[y, hit] / np.maximum(prior[y, hit], 1e-9))
-    rows = np.flatnonzero(np.isfinite(ratio))
-    if not len(rows):
+def affine_scaled(prior: np.ndarray, splat: np.ndarray) -> np.ndarray | None:
+    """`prior` mapped onto `splat` by the scale and shift that fit it best over the pixels the splat
+    covers (least squares of the relative residual); the median ratio alone where the prior is flat;
+    None where too few are covered or the fit is not increasing. DepthNet's shape error is
+    mostly a compressed range (far too near, the near road too far: docs/RESULTS.md, Priors), which
+    a shift of its inverse depth undoes; where the fit falls to 0 or below (far pixels under a
+    negative shift) the median ratio scales it instead."""
+    hit = splat > 0
+    if hit.sum() < MIN_FIT_HITS:
         return None
-    nearest = rows[np.abs(np.arange(h)[:, None] - rows[None]).argmin(1)]
-    return prior * ratio[nearest][:, None]
+    p, q = prior[hit], splat[hit]
+    ratio = np.median(q / np.maximum(p, 1e-9))
+    if np.std(p) < 1e-3 * np.mean(p):  # (a flat prior cannot tell a shift from a scale)
+        return prior * ratio
+    w = 1.0 / np.maximum(q, 1e-9)
+    a, b = np.linalg.lstsq(np.stack([p, np.ones_like(p)], 1) * w[:, None], q * w, rcond=None)[0]
+    if a <= 0:  # (DepthNet's shape does not follow the map's here: the caller keeps its start)
+        return None
+    out = a * prior + b
+    return np.where(out > 1e-6, out, prior * ratio)
 
 
 def map_depth_start(last, G_new: torch.Tensor, prior_disp: torch.Tensor, K_ba) -> torch.Tensor | None:
@@ -54,7 +60,7 @@ def map_depth_start(last, G_new: torch.Tensor, prior_disp: torch.Tensor, K_ba) -
         return None
     T_new_last = (G_new @ torch.linalg.inv(last.G)).double().numpy()
     splat = splat_inverse_depth(last.disp.double().numpy(), T_new_last, np.asarray(K_ba, dtype=np.float64))
-    start = row_scaled(prior_disp.double().numpy(), splat)
+    start = affine_scaled(prior_disp.double().numpy(), splat)
     if start is None:
         return None
     start = np.where(splat > 0, splat, start)

@@ -9,7 +9,7 @@ from sginit_ros.config import SginitConfig, from_flat
 from sginit_ros.data.frame import DataError, resize_frame
 from sginit_ros.data.synthetic import SyntheticSource
 from sginit_ros.engine import build_vo
-from sginit_ros.frontend.map_depth_start import MIN_ROW_HITS, splat_inverse_depth
+from sginit_ros.frontend.map_depth_start import affine_scaled, splat_inverse_depth
 from sginit_ros.modes import INIT_MODES as MODE_TABLE
 from sginit_ros.priors.api import Priors
 from sginit_ros.priors.checkpoint import PriorsMeta, new_checkpoint
@@ -403,10 +403,15 @@ def test_background_mapping_runs_depthnet_in_track_unless_deferred(priors, monke
 
 
 @pytest.mark.parametrize("map_start, defer", [(False, False), (True, False), (True, True)])
-def test_map_depth_start_keeps_the_maps_depth_where_the_last_keyframe_lands(priors, monkeypatch, map_start, defer):
+def test_map_depth_start_keeps_the_maps_depth_where_the_last_keyframe_lands(monkeypatch, map_start, defer):
     """frontend.map_depth_start: a keyframe after the warm-up starts from the last keyframe's map depth
-    where that lands in its view, elsewhere from DepthNet scaled row by row to it, whether DepthNet ran in
-    track() or on the mapper; without the option, from DepthNet at one ratio."""
+    where that lands in its view, elsewhere from DepthNet mapped onto it by a scale and a shift, whether
+    DepthNet ran in track() or on the mapper; without the option, from DepthNet at one ratio. (The
+    shipped priors: an untrained DepthNet's shape does not follow the map's, and the fit then keeps
+    DepthNet's start.)"""
+    from sginit_ros.priors import shipped
+
+    priors = Priors.from_file(shipped.DEFAULT_PRIORS)
     src = SyntheticSource("urban", frames=40, seed=7, size=(96, 320))
     cfg = from_flat({"frontend.map_depth_start": map_start, "frontend.defer_depth_prior": defer}, base=_cfg("sginit"))
     vo = build_vo(cfg, priors, background_mapping=True)
@@ -422,10 +427,10 @@ def test_map_depth_start_keeps_the_maps_depth_where_the_last_keyframe_lands(prio
         assert np.allclose(ratio, ratio.flat[0]) and not np.allclose(kf.disp.numpy()[hit], splat[hit])
         return
     assert np.array_equal(kf.disp.numpy()[hit], splat[hit])
-    rows = [y for y in range(len(hit)) if (~hit[y]).any() and hit[y].sum() >= MIN_ROW_HITS]
-    assert rows
-    for y in rows:
-        assert np.allclose(ratio[y, ~hit[y]], np.median(splat[y, hit[y]] / kf.prior_disp.numpy()[y, hit[y]]))
+    prior = kf.prior_disp.double().numpy()
+    fill = affine_scaled(prior, splat)
+    assert fill is not None and np.allclose(kf.disp.numpy()[~hit], fill[~hit].astype(np.float32))
+    assert not np.allclose(ratio[~hit], ratio[~hit].flat[0], rtol=1e-3)  # a shift, not one ratio
 
 
 @pytest.mark.parametrize("mode, preset", [("default", "ultrafast"), ("default_cv", "ultrafast"), ("sginit", "medium"),

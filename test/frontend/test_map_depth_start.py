@@ -1,11 +1,11 @@
 """A new keyframe's depth started from the map: the last keyframe's depth moved into the new view,
-DepthNet row-scaled to it where none lands."""
+DepthNet mapped onto it by a scale and a shift where none lands."""
 from types import SimpleNamespace
 
 import numpy as np
 import torch
 
-from sginit_ros.frontend.map_depth_start import map_depth_start, row_scaled, splat_inverse_depth
+from sginit_ros.frontend.map_depth_start import affine_scaled, map_depth_start, splat_inverse_depth
 
 K_BA = (40.0, 40.0, 39.5, 11.5)  # a 24 x 80 BA grid
 H, W = 24, 80
@@ -43,27 +43,34 @@ def test_the_nearest_point_wins_where_two_land():
     assert np.isclose(splat[H // 2, 45], 1 / 4.0)
 
 
-def test_holes_get_depthnets_shape_at_each_rows_ratio():
+def test_holes_get_depthnets_shape_by_the_scale_and_shift_that_fit_the_splat():
     rng = np.random.default_rng(0)
     prior = rng.uniform(0.1, 1.0, (H, W))
-    ratio = np.linspace(2.0, 3.0, H)[:, None]
-    splat = np.where(np.arange(W)[None] < 50, prior * ratio, 0.0)  # columns 50 on: a hole
-    splat[:3] = 0.0  # rows with too few hits take the nearest row's ratio
-    splat[3, 4:] = 0.0
-    filled = row_scaled(prior, splat)
-    assert np.allclose(filled[4:], (prior * ratio)[4:])
-    assert np.allclose(filled[:4], prior[:4] * ratio[4])
-    assert row_scaled(prior, np.zeros((H, W))) is None
+    splat = np.where(np.arange(W)[None] < 50, 2.5 * prior + 0.1, 0.0)  # columns 50 on: a hole
+    assert np.allclose(affine_scaled(prior, splat), 2.5 * prior + 0.1)
+    # a negative shift: where it would take the inverse depth to 0 or below, the median ratio instead
+    splat = np.where((np.arange(W)[None] < 50) & (prior > 0.5), 2.0 * prior - 0.3, 0.0)
+    filled = affine_scaled(prior, splat)
+    low = 2.0 * prior - 0.3 <= 1e-6
+    ratio = np.median(splat[splat > 0] / prior[splat > 0])
+    assert low.any() and np.allclose(filled[low], prior[low] * ratio)
+    assert np.allclose(filled[~low], 2.0 * prior[~low] - 0.3)
+    # a flat prior cannot tell a shift from a scale: one ratio
+    assert np.allclose(affine_scaled(np.full((H, W), 0.2), np.where(splat > 0, 0.5, 0.0)), 0.5)
+    assert affine_scaled(prior, np.where(splat > 0, 2.0 - prior, 0.0)) is None  # not increasing
+    few = np.zeros((H, W))
+    few[0, :10] = 1.0
+    assert affine_scaled(prior, few) is None and affine_scaled(prior, np.zeros((H, W))) is None
 
 
 def test_the_start_keeps_the_map_where_it_lands_and_none_where_nothing_does():
-    last = SimpleNamespace(G=torch.eye(4, dtype=torch.float64), disp=torch.full((H, W), 0.2, dtype=torch.float64))
-    prior = torch.full((H, W), 0.05, dtype=torch.float64)
-    prior[:, -10:] = 0.1  # DepthNet sees something twice as near on the right
-    G_new = torch.from_numpy(_moved(tx=1.0))  # (world = the last camera)
+    rows = 0.1 + 0.01 * np.arange(H)[:, None] * np.ones((1, W))  # nearer towards the bottom, like a road
+    last = SimpleNamespace(G=torch.eye(4, dtype=torch.float64), disp=torch.from_numpy(rows))
+    prior = torch.from_numpy((rows - 0.02) / 2.0)  # DepthNet's: half the scale and a shift
+    G_new = torch.from_numpy(_moved(tx=1.0))  # (world = the last camera; a sideways step keeps each row's depth)
     start = map_depth_start(last, G_new, prior, K_BA).numpy()
     splat = splat_inverse_depth(last.disp.numpy(), G_new.numpy(), K_BA)
     assert np.array_equal(start[splat > 0], splat[splat > 0])
-    assert np.allclose(start[:, -5:], 0.4)  # the hole: DepthNet x the row's ratio 0.2 / 0.05
+    assert np.allclose(start[:, -5:], rows[:, -5:])  # the hole: DepthNet x 2 + 0.02, the map's depth
     behind = torch.from_numpy(_moved(yaw=np.pi))
     assert map_depth_start(last, behind, prior, K_BA) is None
