@@ -55,7 +55,8 @@ def affine_scaled(prior: np.ndarray, splat: np.ndarray) -> np.ndarray | None:
 def map_depth_start(last, G_new: torch.Tensor, prior_disp: torch.Tensor, K_ba) -> torch.Tensor | None:
     """The new keyframe's initial inverse depth in the map's scale from keyframe `last` (its .G and
     .disp) and DepthNet's `prior_disp` (priors' scale), the new pose G_new (world->camera); None where
-    too little of `last` lands in the new view (the caller keeps its start)."""
+    too little of `last` lands in the new view or DepthNet does not follow it (affine_scaled's None:
+    the caller keeps its start)."""
     if last.disp is None:
         return None
     T_new_last = (G_new @ torch.linalg.inv(last.G)).double().numpy()

@@ -55,8 +55,9 @@ def test_holes_get_depthnets_shape_by_the_scale_and_shift_that_fit_the_splat():
     ratio = np.median(splat[splat > 0] / prior[splat > 0])
     assert low.any() and np.allclose(filled[low], prior[low] * ratio)
     assert np.allclose(filled[~low], 2.0 * prior[~low] - 0.3)
-    # a flat prior cannot tell a shift from a scale: one ratio
-    assert np.allclose(affine_scaled(np.full((H, W), 0.2), np.where(splat > 0, 0.5, 0.0)), 0.5)
+    # a prior flat where the splat lands cannot tell a shift from a scale: one ratio, also in the hole
+    flat = np.where(splat > 0, 0.2, 0.4)
+    assert np.allclose(affine_scaled(flat, np.where(splat > 0, 0.5, 0.0)), flat * 2.5)
     assert affine_scaled(prior, np.where(splat > 0, 2.0 - prior, 0.0)) is None  # not increasing
     few = np.zeros((H, W))
     few[0, :10] = 1.0
